@@ -1,0 +1,8 @@
+"""robotime: learning manipulation policies from a suboptimal teacher under a budget of robot time."""
+
+import gymnasium as gym
+
+__version__ = "0.1.0"
+
+if "robotime/MiniStack-v0" not in gym.registry:
+    gym.register(id="robotime/MiniStack-v0", entry_point="robotime.tasks.ministack.env:MiniStackEnv")

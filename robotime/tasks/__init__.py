@@ -1,0 +1,1 @@
+"""Tasks: gymnasium environments with dict observations."""

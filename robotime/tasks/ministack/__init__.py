@@ -1,0 +1,5 @@
+"""The embedded ministack task."""
+
+from robotime.tasks.ministack.env import MiniStackEnv
+
+__all__ = ["MiniStackEnv"]

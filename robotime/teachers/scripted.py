@@ -1,0 +1,150 @@
+"""Scripted ministack teachers: a Markovian pick-and-place controller with knobs.
+
+The controller reads only the current observation (privileged object poses and sizes,
+proprioception including the previous gripper command) and decides its phase afresh
+every step: approach red, descend, close, lift, carry over blue, descend, release,
+retreat. A missed grasp or a dropped object sends it back to the approach, so it can
+be queried at any state a student visits.
+
+Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can fix:
+  yaw_bias         a constant error (rad) of the grasp yaw (hurts elongated objects)
+  yaw_error        amplitude (rad) of a state-dependent error in the grasp yaw
+  placement_error  amplitude (m) of a state-dependent offset of the place target
+  release_gap      height (m) above blue's top at which red is let go
+The state-dependent errors are smooth pseudo-random functions of the distractor's pose:
+fixed within an episode, different across episodes, and a function of the observation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robotime.distributions import ActionDistribution
+from robotime.tasks.ministack.env import MAX_VELOCITY
+from robotime.tasks.ministack.scene import CONTROL_TIMESTEP, FINGER_MAX
+
+GRIPPER_LOGIT = 6.0
+STEP_SCALE = MAX_VELOCITY * CONTROL_TIMESTEP  # displacement of a full-scale action
+
+
+@dataclass(frozen=True)
+class TeacherKnobs:
+    yaw_bias: float
+    yaw_error: float
+    placement_error: float
+    release_gap: float
+    arm_std: float
+
+
+TEACHERS = {
+    "mastery": TeacherKnobs(yaw_bias=0.0, yaw_error=0.5, placement_error=0.013,
+                            release_gap=0.006, arm_std=0.2),
+    "generalization": TeacherKnobs(yaw_bias=1.1, yaw_error=0.3, placement_error=0.02,
+                                   release_gap=0.03, arm_std=0.25),
+}
+
+
+def _wrap_half_pi(angle: np.ndarray | float) -> float:
+    """Wrap to [-pi/2, pi/2): a parallel gripper is symmetric under a half turn."""
+    return float((angle + np.pi / 2) % np.pi - np.pi / 2)
+
+
+def _yaw_of(quat: np.ndarray) -> float:
+    w, x, y, z = quat
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+def _field(pose: np.ndarray, phase: float) -> np.ndarray:
+    """A smooth pseudo-random 2-vector in [-1, 1]^2 of a pose (the distractor's)."""
+    x, y = pose[0], pose[1]
+    return np.array([np.sin(53.0 * x + 31.0 * y + phase), np.cos(29.0 * x - 47.0 * y + 2 * phase)])
+
+
+class ScriptedTeacher:
+    """A ministack teacher: observations (batched dict) -> ``ActionDistribution``."""
+
+    needs_keys = ("proprio", "objects", "object_sizes")
+
+    def __init__(self, name: str):
+        if name not in TEACHERS:
+            raise ValueError(f"unknown ministack teacher {name!r}; choose one of {sorted(TEACHERS)}")
+        self.name, self.knobs = name, TEACHERS[name]
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> ActionDistribution:
+        missing = [k for k in self.needs_keys if k not in obs]
+        if missing:
+            raise ValueError(
+                f"the scripted teacher needs the privileged observations {missing}; "
+                "make the environment with obs_mode='state' or 'both'"
+            )
+        proprio = np.atleast_2d(obs["proprio"])
+        objects = np.atleast_2d(obs["objects"])
+        sizes = np.atleast_2d(obs["object_sizes"])
+        rows = [self._act(p, o.reshape(3, 7), s.reshape(3, 3)) for p, o, s in zip(proprio, objects, sizes)]
+        mean = np.stack([r[0] for r in rows]).astype(np.float32)
+        close = np.array([r[1] for r in rows])
+        logits = np.where(close[:, None], [-GRIPPER_LOGIT, GRIPPER_LOGIT], [GRIPPER_LOGIT, -GRIPPER_LOGIT])
+        std = np.full_like(mean, self.knobs.arm_std)
+        return ActionDistribution(mean, std, logits.astype(np.float32))
+
+    def _act(self, proprio: np.ndarray, poses: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, bool]:
+        """One state: (arm command in [-1, 1]^4, close gripper?)."""
+        k = self.knobs
+        pinch, yaw, gap, grasp_flag, prev_close = proprio[:3], proprio[3], proprio[4], proprio[5], proprio[10]
+        red, green, blue = poses
+        red_h, blue_h = half[0, 2], half[2, 2]
+        blue_top = blue[2] + blue_h
+        red_bottom = red[2] - red_h
+        holding = grasp_flag > 0.5 and np.linalg.norm(pinch[:2] - red[:2]) < 0.03
+        rested = (np.linalg.norm(red[:2] - blue[:2]) < 0.03 and red_bottom > blue_top - 0.01
+                  and red_bottom < blue_top + 0.01)
+
+        def move(target_xyz: np.ndarray, target_yaw: float = yaw) -> np.ndarray:
+            delta = np.append(target_xyz - pinch, _wrap_half_pi(target_yaw - yaw))
+            return np.clip(0.8 * delta / STEP_SCALE, -1.0, 1.0)
+
+        if rested and not holding:  # done: let go and back off upwards
+            return move(np.array([pinch[0], pinch[1], blue_top + 2 * red_h + 0.08])), False
+
+        if holding:
+            offset = k.placement_error * _field(green, 0.3)
+            xy_err = blue[:2] + offset - red[:2]
+            target = pinch.copy()
+            target[:2] += xy_err
+            carry = blue_top + 0.03 + (pinch[2] - red_bottom)  # pinch height with red 3 cm above blue
+            release = blue_top + k.release_gap + (pinch[2] - red_bottom)
+            if np.linalg.norm(xy_err) > 0.008:
+                target[2] = max(carry, pinch[2]) if red_bottom < blue_top + 0.02 else carry
+                if red_bottom < blue_top + 0.015 and np.linalg.norm(xy_err) > 0.02:
+                    target[:2] = pinch[:2]  # lift before carrying, so red does not plough
+                return move(target), True
+            target[2] = release
+            return move(target), not (red_bottom <= blue_top + k.release_gap + 0.003)
+
+        # Not holding red: approach and grasp it.
+        if prev_close > 0.5 and gap < 0.008:  # closed on nothing: open and back off
+            return move(pinch + [0.0, 0.0, 0.05]), False
+        grasp_yaw = self._grasp_yaw(red, half[0], green)
+        hover_z = red[2] + red_h + 0.03
+        grasp_z = max(red_bottom, 0.0) + 0.006
+        xy_dist = np.linalg.norm(pinch[:2] - red[:2])
+        yaw_ok = abs(_wrap_half_pi(grasp_yaw - yaw)) < 0.12
+        if xy_dist > 0.01 or not yaw_ok:
+            target = np.array([red[0], red[1], hover_z])
+            if pinch[2] < red[2] + red_h + 0.01 and xy_dist > 0.02:
+                target[:2] = pinch[:2]  # rise before moving over
+            return move(target, grasp_yaw), False
+        at_depth = pinch[2] < grasp_z + 0.006
+        fully_open = gap > 1.8 * FINGER_MAX
+        close = at_depth and (fully_open or prev_close > 0.5)
+        return move(np.array([red[0], red[1], grasp_z]), grasp_yaw), close
+
+    def _grasp_yaw(self, red: np.ndarray, red_half: np.ndarray, green: np.ndarray) -> float:
+        """Gripper yaw that closes the fingers across red's narrower horizontal side."""
+        k = self.knobs
+        red_yaw = _yaw_of(red[3:7])
+        across_x = red_half[0] < red_half[1]  # narrow along the object's x axis
+        ideal = red_yaw + (np.pi / 2 if across_x else 0.0)
+        return _wrap_half_pi(ideal + k.yaw_bias + k.yaw_error * _field(green, 1.7)[0])
