@@ -1,0 +1,1 @@
+"""Episode data: the on-disk store, its Minari export, and the learner's in-memory replay."""

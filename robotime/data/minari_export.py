@@ -1,0 +1,154 @@
+"""Export an episode store as a Minari dataset (minari 0.5.4).
+
+What goes where:
+
+- observations: a ``Dict`` space from ``spec["obs"]`` (uint8 keys as Box(0, 255), other
+  keys as unbounded Box), T+1 entries per episode;
+- actions: ``Box([-1, -1, -1, -1, 0], [1, 1, 1, 1, 1])`` float32 (the last entry is the
+  gripper class);
+- rewards: the sparse rewards; terminations: steps whose discount is 0; truncations:
+  the last step unless it terminated (episodes are fixed-length);
+- infos, flat keys (Minari's backends do not all round-trip nested infos):
+  ``shaped_rewards``, ``success``, ``discounts``, ``behaviour_mean``, ``behaviour_std``,
+  ``behaviour_gripper_logits``, ``teacher_mean``, ``teacher_std``,
+  ``teacher_gripper_logits``. Following Gymnasium (and Minari's own collector), infos
+  have T+1 entries: entry 0 is the reset info (zeros), entry t+1 belongs to step t;
+- episode metadata: ``robotime_meta`` (the episode's meta as JSON) and ``seed`` when
+  the meta has an integer seed; dataset metadata: ``robotime_spec`` (the store spec).
+
+Images are stored losslessly (``jpeg_encoding=False``) unless asked otherwise. Minari
+needs a storage backend installed: ``h5py`` for "hdf5", the default (``minari[hdf5]``),
+or ``pyarrow`` for "arrow"/"parquet" (``minari[arrow]``; not exercised by the tests).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import gymnasium as gym
+import minari
+import numpy as np
+from minari.data_collector import EpisodeBuffer
+
+from robotime.data.episodes import DIST_KEYS, EpisodeStore
+from robotime.distributions import ARM_DIMS, PARAM_KEYS
+
+ACTION_LOW = np.array([-1.0] * ARM_DIMS + [0.0], np.float32)
+ACTION_HIGH = np.ones(ARM_DIMS + 1, np.float32)
+INFO_STEP_KEYS = ("shaped_rewards", "success", "discounts")
+
+
+def observation_space(obs: Mapping[str, Mapping[str, Any]]) -> gym.spaces.Dict:
+    """The Dict observation space of a spec's ``obs`` entry."""
+    spaces = {}
+    for key, entry in obs.items():
+        dtype, shape = np.dtype(entry["dtype"]), tuple(entry["shape"])
+        if dtype == np.uint8:
+            spaces[key] = gym.spaces.Box(0, 255, shape, dtype)
+        else:
+            spaces[key] = gym.spaces.Box(-np.inf, np.inf, shape, dtype)
+    return gym.spaces.Dict(spaces)
+
+
+def action_space() -> gym.spaces.Box:
+    return gym.spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+
+
+def step_infos(episode: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """Per-step data Minari has no field for, as T+1 infos (entry 0 = reset info, zeros)."""
+    flat = {key: episode[key] for key in INFO_STEP_KEYS}
+    flat.update({f"{d}_{p}": episode[d][p] for d in DIST_KEYS for p in PARAM_KEYS})
+    return {key: np.concatenate([np.zeros_like(v[:1]), v]) for key, v in flat.items()}
+
+
+def episode_buffer(index: int, episode: Mapping[str, Any], meta: Mapping[str, Any]) -> EpisodeBuffer:
+    terminations = episode["discounts"] == 0.0
+    truncations = np.zeros_like(terminations)
+    truncations[-1] = not terminations[-1]
+    seed = meta.get("seed")
+    return EpisodeBuffer(
+        id=index,
+        seed=seed if isinstance(seed, int) else None,
+        observations=dict(episode["obs"]),
+        actions=episode["actions"],
+        rewards=episode["rewards"],
+        terminations=terminations,
+        truncations=truncations,
+        infos=step_infos(episode),
+    )
+
+
+@contextlib.contextmanager
+def datasets_path(path: str | os.PathLike[str] | None) -> Iterator[None]:
+    """Point Minari at ``path`` (its ``MINARI_DATASETS_PATH``) inside the block; None leaves it."""
+    if path is None:
+        yield
+        return
+    old = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(Path(path).resolve())
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["MINARI_DATASETS_PATH"]
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def export_minari(
+    store_dir: str | os.PathLike[str],
+    dataset_id: str,
+    *,
+    minari_root: str | os.PathLike[str] | None = None,
+    data_format: str = "hdf5",
+    jpeg_encoding: bool = False,
+    author: str | None = None,
+    author_email: str | None = None,
+    code_permalink: str | None = None,
+    description: str | None = None,
+) -> minari.MinariDataset:
+    """Write the episodes of the store at ``store_dir`` as Minari dataset ``dataset_id``.
+
+    ``dataset_id`` follows Minari: ``(namespace/)name-v<version>``. ``minari_root``
+    is where Minari keeps datasets (default: ``$MINARI_DATASETS_PATH`` or
+    ``~/.minari/datasets``); load the result with ``minari.load_dataset(dataset_id)``
+    under the same root. Dataset episode i is the store's i-th completed slot (slots
+    still in progress or partial are left out). Episodes are written one at a time, so
+    memory stays at one episode.
+    """
+    store = EpisodeStore(store_dir)
+    if len(store) == 0:
+        raise ValueError(f"{store_dir}: the store holds no completed episode; nothing to export")
+    spec = store.spec
+    metas: list[str] = []
+
+    def buffers() -> Iterator[EpisodeBuffer]:
+        for i, (episode, meta) in enumerate(store.episodes()):
+            metas.append(json.dumps(meta))
+            yield episode_buffer(i, episode, meta)
+
+    with datasets_path(minari_root):
+        stream = buffers()
+        dataset = minari.create_dataset_from_buffers(
+            dataset_id,
+            [next(stream)],
+            observation_space=observation_space(spec["obs"]),
+            action_space=action_space(),
+            algorithm_name=f"robotime:{spec.get('teacher', 'unknown')}",
+            author=author,
+            author_email=author_email,
+            code_permalink=code_permalink,
+            description=description
+            or f"robotime episodes of task {spec.get('task')!r}, triplet {spec.get('triplet')!r}",
+            data_format=data_format,
+            jpeg_encoding=jpeg_encoding,
+        )
+        for buffer in stream:
+            dataset.update_dataset_from_buffer([buffer])
+        dataset.storage.update_episode_metadata(({"robotime_meta": m} for m in metas), range(len(metas)))
+        dataset.storage.update_metadata({"robotime_spec": spec})
+        return minari.load_dataset(dataset_id)
