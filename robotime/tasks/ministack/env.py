@@ -103,8 +103,9 @@ class MiniStackEnv(gym.Env):
             "floor": gid("floor"), "walls": [gid(f"wall_{i}") for i in range(4)],
             "fingers": [gid("finger_left"), gid("finger_right")], "palm": gid("palm"),
         }
-        self._obj_qpos = [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{n}_joint")]
-                          for n in OBJECT_NAMES]
+        joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{n}_joint") for n in OBJECT_NAMES]
+        self._obj_qpos = [int(m.jnt_qposadr[j]) for j in joints]
+        self._obj_dof = [int(m.jnt_dofadr[j]) for j in joints]
         self._sizes = np.concatenate([s.half_extents for s in triplet.shapes]).astype(np.float32)
         if self._renderer is not None:
             self._renderer.close()
@@ -178,6 +179,26 @@ class MiniStackEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def set_state(self, object_poses: np.ndarray, gripper: np.ndarray | None = None,
+                  finger_gap: float | None = None, settle_steps: int = 0) -> tuple[dict, dict]:
+        """Place the objects (3 x 7: position + quaternion wxyz, red/green/blue) and
+        optionally the gripper (x, y, z, yaw) and finger half gap; then run
+        ``settle_steps`` physics steps and return (observation, info)."""
+        poses = np.asarray(object_poses, np.float64).reshape(3, 7)
+        d = self.data
+        for adr, dof, pose in zip(self._obj_qpos, self._obj_dof, poses):
+            d.qpos[adr:adr + 7] = pose
+            d.qvel[dof:dof + 6] = 0.0
+        if gripper is not None:
+            d.qpos[:4] = d.ctrl[:4] = self._target = np.asarray(gripper, np.float64)
+        if finger_gap is not None:
+            d.qpos[4:6] = d.ctrl[4:6] = finger_gap
+        mujoco.mj_forward(self.model, d)
+        for _ in range(settle_steps):
+            mujoco.mj_step(self.model, d)
+        contacts = self.contacts()
+        return self._observation(contacts), self._info(contacts)
 
     # -- observation and reward ------------------------------------------------------
     def object_poses(self) -> np.ndarray:

@@ -15,8 +15,8 @@ WORKSPACE_LOW = np.array([-0.15, -0.15, 0.008, -np.pi / 2])
 WORKSPACE_HIGH = np.array([0.15, 0.15, 0.25, np.pi / 2])
 COLOURS = {"red": "0.85 0.15 0.15 1", "green": "0.2 0.7 0.25 1", "blue": "0.2 0.3 0.85 1"}
 OBJECT_NAMES = ("red", "green", "blue")
-CAMERAS = {"camera_left": ((0.32, 0.26, 0.34), (0.0, 0.0, 0.02)),
-           "camera_right": ((0.32, -0.26, 0.34), (0.0, 0.0, 0.02))}
+CAMERAS = {"camera_left": ((0.36, 0.28, 0.40), (0.0, 0.0, 0.04)),
+           "camera_right": ((0.36, -0.28, 0.40), (0.0, 0.0, 0.04))}
 
 
 def _prism_vertices(side: float, height: float) -> str:

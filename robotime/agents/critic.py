@@ -1,0 +1,91 @@
+"""Categorical n-step TD learning for the distributional critic, and its target network.
+
+The replay hands over n-step quantities per transition (robotime/data/replay.py):
+``returns`` R = sum_{i<m} gamma^i r_{t+i} and ``bootstrap_discount``
+g = gamma^m * prod(discounts) (0 after a terminal), so the distributional target is
+
+    Z_target = R + g * Z'(s_{t+m}, a'),  a' ~ pi_current(. | s_{t+m}),
+
+with Z' from the target critic, projected onto the support (Bellemare et al. 2017,
+``rlax.categorical_l2_project``), and the loss is the cross-entropy of the online
+critic's logits to the projected target.
+
+Next action: ``num_samples`` actions are drawn from the current policy at s_{t+m}
+and the target distribution is the mixture (mean of probabilities) of the target
+critic's distributions at those actions: a Monte Carlo estimate of
+E_{a' ~ pi}[Z'(s', a')], i.e. the return distribution of the current policy, with
+less variance than a single sample. The projection is linear in the probabilities,
+so projecting the mixture equals mixing the projections.
+
+Target network: Polyak averaging ``target <- (1 - tau) target + tau online`` each step,
+or a periodic copy every ``period`` steps (``CriticConfig.target_update``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import optax
+import rlax
+
+Array = jax.Array
+
+
+@dataclass(frozen=True)
+class CriticConfig:
+    num_next_action_samples: int = 4
+    target_update: Literal["polyak", "periodic"] = "polyak"
+    tau: float = 0.005
+    period: int = 100
+
+    def __post_init__(self) -> None:
+        if self.num_next_action_samples < 1:
+            raise ValueError(f"num_next_action_samples must be >= 1; got {self.num_next_action_samples}")
+        if self.target_update not in ("polyak", "periodic"):
+            raise ValueError(f"target_update must be 'polyak' or 'periodic'; got {self.target_update!r}")
+        if self.target_update == "polyak" and not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1]; got {self.tau}")
+        if self.target_update == "periodic" and self.period < 1:
+            raise ValueError(f"period must be >= 1; got {self.period}")
+
+
+def mixture_logits(logits: Array) -> Array:
+    """Logits of the equal-weight mixture of categoricals: ``(..., M, A) -> (..., A)``.
+
+    log mean_m softmax(logits_m), computed with logsumexp.
+    """
+    m = logits.shape[-2]
+    return jax.nn.logsumexp(jax.nn.log_softmax(logits, axis=-1), axis=-2) - jnp.log(m)
+
+
+def n_step_target(atoms: Array, returns: Array, bootstrap_discount: Array, next_probs: Array) -> Array:
+    """Projected n-step distributional target: probs of R + g Z' on ``atoms``.
+
+    ``atoms (A,)``, ``returns (B,)``, ``bootstrap_discount (B,)``, ``next_probs (B, A)``
+    -> ``(B, A)``. Target atoms falling outside [v_min, v_max] are clipped to the ends.
+    """
+    target_atoms = returns[:, None] + bootstrap_discount[:, None] * atoms[None, :]
+    project = jax.vmap(rlax.categorical_l2_project, in_axes=(0, 0, None))
+    return project(target_atoms, next_probs, atoms)
+
+
+def categorical_td_loss(
+    atoms: Array, q_logits: Array, returns: Array, bootstrap_discount: Array, next_logits: Array
+) -> Array:
+    """Per-transition n-step categorical TD loss (cross-entropy to the projected target).
+
+    ``q_logits (B, A)`` of the online critic at (s_t, a_t); ``next_logits (B, A)`` of
+    the target distribution at s_{t+m} (e.g. ``mixture_logits`` over next actions).
+    """
+    target = n_step_target(atoms, returns, bootstrap_discount, jax.nn.softmax(next_logits, axis=-1))
+    return optax.softmax_cross_entropy(q_logits, jax.lax.stop_gradient(target))
+
+
+def update_target(online: optax.Params, target: optax.Params, step: Array, config: CriticConfig) -> optax.Params:
+    """New target parameters after optimisation step ``step`` (1-based)."""
+    if config.target_update == "polyak":
+        return optax.incremental_update(online, target, config.tau)
+    return optax.periodic_update(online, target, step, config.period)

@@ -1,0 +1,275 @@
+"""One learner for every row of the method table: critic TD step and Eq. (eqw) actor step.
+
+``Learner(method, obs_spec, config)`` builds the networks of one method and a single
+jit-compiled ``update(state, batch, rng) -> (state, metrics)`` that, in one pass,
+
+1. evaluates the policy at the batch states,
+2. (methods with a critic) encodes the states once with the critic, takes the n-step
+   categorical TD loss of the batch actions against the target critic at
+   ``next_obs`` with next actions sampled from the current policy (critic.py),
+3. draws the method's prior actions (methods.py), evaluates the critic head on them
+   (and, for "advantage" weights, on N current-policy samples for the baseline) with
+   the state encoding reused, turns Q-values into weights (objective.py),
+4. takes one Adam step on the actor and one on the critic (separate optimisers,
+   gradient norms clipped per network) and updates the target critic.
+
+The Q-values for the weights come from the online critic of this step, gradient
+stopped. The state is a ``LearnerState`` pytree of arrays: checkpoint it with
+``state_to_bytes`` / ``state_from_bytes`` (flax msgpack), or pickle it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any, Mapping, NamedTuple, Sequence
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from robotime import distributions
+from robotime.agents import critic as critic_lib
+from robotime.agents.methods import Method, get_method, sample_prior
+from robotime.agents.networks import (
+    Actor,
+    Critic,
+    NetworkConfig,
+    ObsSpec,
+    dummy_obs,
+    expected_q,
+    make_obs_spec,
+    sample_actions,
+)
+from robotime.agents.objective import eqw_loss, eqw_weights
+
+Array = jax.Array
+Params = Any
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Learner hyper-parameters. The method's own (beta, eta, ...) live in its ``Method`` row.
+
+    ``num_action_samples``: N, samples per state of a sampled prior and of the
+    current policy for the "advantage" baseline. ``schedule_steps``: the number of
+    updates that progress 1.0 of a scheduled method (AWAC) stands for; the default is
+    the paper's 1.1M-step schedule.
+    """
+
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    critic: critic_lib.CriticConfig = field(default_factory=critic_lib.CriticConfig)
+    actor_learning_rate: float = 1e-4
+    critic_learning_rate: float = 1e-4
+    max_grad_norm: float = 40.0
+    num_action_samples: int = 20
+    schedule_steps: int = 1_100_000
+
+    def __post_init__(self) -> None:
+        if min(self.actor_learning_rate, self.critic_learning_rate, self.max_grad_norm) <= 0.0:
+            raise ValueError("learning rates and max_grad_norm must be positive")
+        if self.num_action_samples < 1 or self.schedule_steps < 1:
+            raise ValueError("num_action_samples and schedule_steps must be >= 1")
+
+
+class LearnerState(NamedTuple):
+    """Everything an update changes. Critic entries are None for methods without a critic."""
+
+    step: Array
+    actor_params: Params
+    actor_opt_state: optax.OptState
+    critic_params: Params | None
+    target_critic_params: Params | None
+    critic_opt_state: optax.OptState | None
+
+
+def _optimizer(learning_rate: float, max_grad_norm: float) -> optax.GradientTransformation:
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate))
+
+
+def _check_obs(obs: Mapping[str, Any], spec: ObsSpec, name: str) -> None:
+    if not isinstance(obs, Mapping):
+        raise ValueError(f"{name} must be a dict of arrays keyed by observation name; got {type(obs).__name__}")
+    missing = [f.key for f in spec if f.key not in obs]
+    if missing:
+        raise ValueError(f"{name} lacks observation keys {missing}; it has {sorted(obs)}")
+    wrong = {f.key: tuple(obs[f.key].shape) for f in spec if tuple(obs[f.key].shape[1:]) != f.shape}
+    if wrong:
+        expected = {f.key: ("B",) + f.shape for f in spec if f.key in wrong}
+        raise ValueError(f"{name} has shapes {wrong}; expected {expected} (leading batch axis)")
+
+
+class Learner:
+    """Networks, optimisers and the jit-compiled update of one method.
+
+    ``obs_spec``: key -> (shape, dtype) per step (see ``networks.make_obs_spec``);
+    ``obs_keys`` selects the keys the student sees (e.g. ``networks.VISION_KEYS``).
+    """
+
+    def __init__(
+        self,
+        method: Method | str,
+        obs_spec: Mapping[str, Any],
+        config: LearnerConfig | None = None,
+        obs_keys: Sequence[str] | None = None,
+    ) -> None:
+        self.method = get_method(method)
+        self.config = config or LearnerConfig()
+        self.spec = make_obs_spec(obs_spec, obs_keys)
+        self.atoms = self.config.network.atoms()
+        self.actor = Actor(self.spec, self.config.network)
+        self.critic = Critic(self.spec, self.config.network)
+        self._actor_opt = _optimizer(self.config.actor_learning_rate, self.config.max_grad_norm)
+        self._critic_opt = _optimizer(self.config.critic_learning_rate, self.config.max_grad_norm)
+        self.update = jax.jit(self._update)
+        self.act = jax.jit(self._act)
+        self.mode_action = jax.jit(self._mode_action)
+
+    def init(self, rng: Array) -> LearnerState:
+        actor_key, critic_key = jax.random.split(rng)
+        obs = dummy_obs(self.spec)
+        actor_params = self.actor.init(actor_key, obs)
+        critic_params = target = critic_opt_state = None
+        if self.method.needs_critic:
+            critic_params = self.critic.init(critic_key, obs, jnp.zeros((1, 1, distributions.ACTION_DIMS)))
+            target = critic_params
+            critic_opt_state = self._critic_opt.init(critic_params)
+        return LearnerState(
+            step=jnp.zeros((), jnp.int32),
+            actor_params=actor_params,
+            actor_opt_state=self._actor_opt.init(actor_params),
+            critic_params=critic_params,
+            target_critic_params=target,
+            critic_opt_state=critic_opt_state,
+        )
+
+    # ---------------------------------------------------------------- acting
+    def _act(self, actor_params: Params, obs: Mapping[str, Array], rng: Array) -> tuple[Array, dict[str, Array]]:
+        """Sampled actions ``(B, 5)`` and the distribution params to store as behaviour."""
+        _check_obs(obs, self.spec, "obs")
+        dist = self.actor.apply(actor_params, obs)
+        return sample_actions(dist, rng, 1)[:, 0], dist
+
+    def _mode_action(self, actor_params: Params, obs: Mapping[str, Array]) -> Array:
+        """The deterministic (evaluation) action ``(B, 5)``."""
+        _check_obs(obs, self.spec, "obs")
+        return distributions.mode(self.actor.apply(actor_params, obs), xp=jnp)
+
+    # ---------------------------------------------------------------- learning
+    def _check_batch(self, batch: Mapping[str, Any]) -> None:
+        missing = [k for k in ("obs",) + self.method.batch_keys if k not in batch]
+        if missing:
+            raise ValueError(f"method {self.method.name!r} needs batch entries {missing}; the batch has {sorted(batch)}")
+        _check_obs(batch["obs"], self.spec, "batch['obs']")
+        size = batch["obs"][self.spec[0].key].shape[0]
+        if "actions" in self.method.batch_keys and batch["actions"].shape != (size, distributions.ACTION_DIMS):
+            raise ValueError(f"batch['actions'] must be ({size}, {distributions.ACTION_DIMS}); got {batch['actions'].shape}")
+        if self.method.needs_critic:
+            _check_obs(batch["next_obs"], self.spec, "batch['next_obs']")
+            for k in ("returns", "bootstrap_discount"):
+                if batch[k].shape != (size,):
+                    raise ValueError(f"batch[{k!r}] must be ({size},); got {batch[k].shape}")
+        for k in ("behaviour", "teacher"):
+            if k in self.method.batch_keys and set(batch[k]) != set(distributions.PARAM_KEYS):
+                raise ValueError(f"batch[{k!r}] must hold {distributions.PARAM_KEYS}; got {sorted(batch[k])}")
+
+    def _update(self, state: LearnerState, batch: Mapping[str, Any], rng: Array) -> tuple[LearnerState, dict[str, Array]]:
+        self._check_batch(batch)
+        method, cfg = self.method, self.config
+        n = cfg.num_action_samples
+        eta = method.temperature_at(state.step / cfg.schedule_steps, xp=jnp)
+        next_key, prior_key, baseline_key = jax.random.split(rng, 3)
+        sg = jax.lax.stop_gradient
+
+        def loss_fn(params: tuple[Params, Params]) -> tuple[Array, dict[str, Array]]:
+            actor_params, critic_params = params
+            policy = self.actor.apply(actor_params, batch["obs"])
+            prior_actions = sample_prior(method, batch, sg(policy), prior_key, n)
+            metrics: dict[str, Array] = {}
+            critic_loss = jnp.zeros(())
+            weights = jnp.ones(prior_actions.shape[:-1])
+            if method.needs_critic:
+                features = self.critic.apply(critic_params, batch["obs"], method=Critic.encode)
+                q_logits = self.critic.apply(critic_params, features, batch["actions"][:, None], method=Critic.head)
+                next_policy = self.actor.apply(sg(actor_params), batch["next_obs"])
+                next_actions = sample_actions(next_policy, next_key, cfg.critic.num_next_action_samples)
+                next_logits = self.critic.apply(state.target_critic_params, batch["next_obs"], next_actions)
+                critic_loss = jnp.mean(
+                    critic_lib.categorical_td_loss(
+                        self.atoms,
+                        q_logits[:, 0],
+                        batch["returns"],
+                        batch["bootstrap_discount"],
+                        critic_lib.mixture_logits(next_logits),
+                    )
+                )
+                scored = prior_actions
+                if method.weight == "advantage":
+                    scored = jnp.concatenate([prior_actions, sample_actions(sg(policy), baseline_key, n)], axis=1)
+                q = expected_q(self.critic.apply(sg(critic_params), sg(features), scored, method=Critic.head), self.atoms)
+                k = prior_actions.shape[1]
+                weights = eqw_weights(method.weight, q[:, :k], eta, q[:, k:], method.max_weight)
+                metrics |= {"critic_loss": critic_loss, "q_mean": jnp.mean(expected_q(q_logits, self.atoms))}
+            actor_loss = eqw_loss(policy, prior_actions, weights)
+            ess = jnp.sum(weights, -1) ** 2 / jnp.maximum(jnp.sum(weights**2, -1), 1e-12) / weights.shape[-1]
+            metrics |= {
+                "actor_loss": actor_loss,
+                "weight_max": jnp.max(weights),
+                "weight_ess": jnp.mean(ess),
+                "policy_std": jnp.mean(policy["std"]),
+            }
+            return actor_loss + critic_loss, metrics
+
+        grads, metrics = jax.grad(loss_fn, has_aux=True)((state.actor_params, state.critic_params))
+        actor_grads, critic_grads = grads
+        updates, actor_opt_state = self._actor_opt.update(actor_grads, state.actor_opt_state, state.actor_params)
+        step = state.step + 1
+        new_state = state._replace(
+            step=step,
+            actor_params=optax.apply_updates(state.actor_params, updates),
+            actor_opt_state=actor_opt_state,
+        )
+        metrics |= {"temperature": jnp.asarray(eta, jnp.float32), "actor_grad_norm": optax.global_norm(actor_grads)}
+        if method.needs_critic:
+            updates, critic_opt_state = self._critic_opt.update(critic_grads, state.critic_opt_state, state.critic_params)
+            critic_params = optax.apply_updates(state.critic_params, updates)
+            new_state = new_state._replace(
+                critic_params=critic_params,
+                target_critic_params=critic_lib.update_target(critic_params, state.target_critic_params, step, cfg.critic),
+                critic_opt_state=critic_opt_state,
+            )
+            metrics["critic_grad_norm"] = optax.global_norm(critic_grads)
+        return new_state, metrics
+
+    # ---------------------------------------------------------------- checkpoints
+    def _identity(self) -> str:
+        return json.dumps({"method": self.method.name, "obs": [[f.key, list(f.shape), f.dtype] for f in self.spec]})
+
+    def state_to_bytes(self, state: LearnerState) -> bytes:
+        """Serialise a state (flax msgpack), tagged with this learner's method and obs spec."""
+        payload = {
+            "format": CHECKPOINT_FORMAT,
+            "learner": self._identity(),
+            "state": flax.serialization.to_state_dict(jax.device_get(state)),
+        }
+        return flax.serialization.msgpack_serialize(payload)
+
+    def state_from_bytes(self, data: bytes) -> LearnerState:
+        """Restore a state written by ``state_to_bytes`` of a learner with the same method, spec and sizes."""
+        payload = flax.serialization.msgpack_restore(data)
+        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not a robotime learner checkpoint (or an unsupported format)")
+        if payload["learner"] != self._identity():
+            raise ValueError(f"checkpoint is for learner {payload['learner']}, not {self._identity()}")
+        template = jax.eval_shape(self.init, jax.random.PRNGKey(0))
+        try:
+            state = flax.serialization.from_state_dict(template, payload["state"])
+        except (ValueError, KeyError) as err:
+            raise ValueError(f"checkpoint does not match this learner's state structure: {err}") from err
+        shapes = jax.tree.map(lambda t, x: t.shape == np.shape(x), template, state)
+        if not all(jax.tree.leaves(shapes)):
+            raise ValueError("checkpoint parameter shapes differ from this learner's (network sizes changed?)")
+        return jax.tree.map(jnp.asarray, state)

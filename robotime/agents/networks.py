@@ -1,0 +1,239 @@
+"""Actor and distributional critic networks (Flax linen), built from an observation spec.
+
+Observation encoder (shared design, separate parameters for actor and critic):
+
+- vector keys (rank 1, float) are concatenated in key order;
+- image keys (rank 3, uint8, H x W x C) each go through their own small conv net
+  (uint8 / 255, stride-2 3x3 convs, dense, layer norm, tanh);
+- the camera features and the vector keys are fused by a layer-norm MLP
+  (Dense -> LayerNorm -> tanh, then Dense -> elu; default 256 x 256).
+
+A student sees only the keys of its spec: extra keys in an observation dict (for
+example privileged object poses in a vision student's batch) are ignored.
+
+Actor head: the parameters of the shared action distribution
+(``robotime.distributions``): ``mean = tanh(.)`` so the mean, and thus the mode, lies
+inside the action bounds [-1, 1]; ``std = min_std + softplus(. + c)`` with ``c`` chosen
+so that the initial std is ``init_std``; two gripper logits.
+
+Critic head: logits over a categorical support of ``num_atoms`` atoms in
+[v_min, v_max]. The state is encoded once, ``(B, F)``, and the head is evaluated on
+``K`` actions per state, ``(B, K, 5) -> (B, K, num_atoms)``. Its first layer is a dense
+layer on ``concat(features, action)`` written as ``W_s f + W_a a`` so that the state
+part is computed once per state, not once per action.
+
+Default support: rewards are sparse 0/1 and gamma = 0.99, so any discounted return,
+including ones bootstrapped across a time-limit truncation, lies in
+[0, sum_t gamma^t] = [0, 1 / (1 - gamma)] = [0, 100]. (Within a single 100-step
+episode the return is at most (1 - gamma^100) / (1 - gamma) = 63.4, but a critic that
+bootstraps through truncations estimates the infinite-horizon value.) Values outside
+the support would be clipped by the projection and bias the critic, so the default
+covers the whole range; 51 atoms (spacing 2) suffice because the projection is
+linear and preserves the mean of any target inside the support, and the learner
+only uses expected values.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robotime.distributions import ARM_DIMS, GRIPPER_CLASSES
+
+Array = jax.Array
+DistParams = dict[str, Array]
+
+STATE_KEYS: tuple[str, ...] = ("proprio", "objects")
+VISION_KEYS: tuple[str, ...] = ("camera_left", "camera_right", "proprio")
+
+
+@dataclass(frozen=True)
+class ObsField:
+    """One observation entry as the networks see it (per step, no batch axis)."""
+
+    key: str
+    shape: tuple[int, ...]
+    dtype: str
+
+    @property
+    def is_image(self) -> bool:
+        return len(self.shape) == 3
+
+
+ObsSpec = tuple[ObsField, ...]
+
+
+def make_obs_spec(spec: Mapping[str, Any], keys: Sequence[str] | None = None) -> ObsSpec:
+    """Normalise an observation spec into the networks' frozen form.
+
+    ``spec`` maps key -> ``(shape, dtype)`` or anything with ``.shape`` and ``.dtype``
+    (a per-step numpy array, a gymnasium ``Box``, a ``jax.ShapeDtypeStruct``).
+    ``keys`` selects the subset the student uses (default: all keys of ``spec``).
+    Vector keys must be rank 1 floats; image keys rank 3 (H, W, C) uint8.
+    """
+    if isinstance(spec, tuple) and all(isinstance(f, ObsField) for f in spec):
+        spec = {f.key: (f.shape, f.dtype) for f in spec}
+    keys = tuple(sorted(spec)) if keys is None else tuple(keys)
+    missing = [k for k in keys if k not in spec]
+    if missing:
+        raise ValueError(f"observation keys {missing} are not in the spec; it has {sorted(spec)}")
+    if not keys:
+        raise ValueError("the observation spec selects no keys")
+    fields = []
+    for key in sorted(keys):
+        entry = spec[key]
+        shape, dtype = (entry.shape, entry.dtype) if hasattr(entry, "shape") else entry
+        field = ObsField(key, tuple(int(d) for d in shape), np.dtype(dtype).name)
+        if field.is_image and field.dtype != "uint8":
+            raise ValueError(f"image key {key!r} must be uint8 (H, W, C); got {field.dtype}")
+        if len(field.shape) == 1 and not np.issubdtype(np.dtype(field.dtype), np.floating):
+            raise ValueError(f"vector key {key!r} must be a float vector; got {field.dtype}")
+        if len(field.shape) not in (1, 3):
+            raise ValueError(
+                f"observation key {key!r} has shape {field.shape}: expected a vector (D,) or an image (H, W, C)"
+            )
+        fields.append(field)
+    return tuple(fields)
+
+
+def dummy_obs(spec: ObsSpec, batch: int = 1) -> dict[str, Array]:
+    """A batch of zero observations matching ``spec`` (for initialisation and tests)."""
+    return {f.key: jnp.zeros((batch,) + f.shape, f.dtype) for f in spec}
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    critic_head_sizes: tuple[int, ...] = (256,)
+    camera_channels: tuple[int, ...] = (32, 32, 32, 32)
+    camera_features: int = 64
+    min_std: float = 1e-2
+    init_std: float = 0.5
+    v_min: float = 0.0
+    v_max: float = 100.0
+    num_atoms: int = 51
+
+    def __post_init__(self) -> None:
+        if not self.hidden_sizes or not self.critic_head_sizes:
+            raise ValueError("hidden_sizes and critic_head_sizes need at least one layer each")
+        if not 0.0 < self.min_std < self.init_std:
+            raise ValueError(f"need 0 < min_std < init_std; got {self.min_std}, {self.init_std}")
+        if not self.v_max > self.v_min:
+            raise ValueError(f"need v_max > v_min; got [{self.v_min}, {self.v_max}]")
+        if self.num_atoms < 2:
+            raise ValueError(f"num_atoms must be >= 2; got {self.num_atoms}")
+
+    def atoms(self) -> Array:
+        """The categorical support of the critic, ``(num_atoms,)``."""
+        return jnp.linspace(self.v_min, self.v_max, self.num_atoms, dtype=jnp.float32)
+
+
+class LayerNormMLP(nn.Module):
+    """Dense -> LayerNorm -> tanh, then (Dense -> elu) for each further size."""
+
+    sizes: tuple[int, ...]
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        x = jnp.tanh(nn.LayerNorm()(nn.Dense(self.sizes[0])(x)))
+        for size in self.sizes[1:]:
+            x = nn.elu(nn.Dense(size)(x))
+        return x
+
+
+class CameraEncoder(nn.Module):
+    """uint8 image (B, H, W, C) -> features (B, features)."""
+
+    channels: tuple[int, ...]
+    features: int
+
+    @nn.compact
+    def __call__(self, image: Array) -> Array:
+        x = image.astype(jnp.float32) / 255.0
+        for c in self.channels:
+            x = nn.relu(nn.Conv(c, (3, 3), strides=(2, 2), padding="SAME")(x))
+        x = x.reshape(x.shape[0], -1)
+        return jnp.tanh(nn.LayerNorm()(nn.Dense(self.features)(x)))
+
+
+class ObservationEncoder(nn.Module):
+    spec: ObsSpec
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, obs: Mapping[str, Array]) -> Array:
+        parts = [
+            CameraEncoder(self.config.camera_channels, self.config.camera_features, name=f"conv_{f.key}")(obs[f.key])
+            for f in self.spec
+            if f.is_image
+        ]
+        parts += [obs[f.key].astype(jnp.float32) for f in self.spec if not f.is_image]
+        return LayerNormMLP(self.config.hidden_sizes)(jnp.concatenate(parts, axis=-1))
+
+
+class Actor(nn.Module):
+    """obs -> action-distribution parameters ``{"mean", "std", "gripper_logits"}``, each (B, .)."""
+
+    spec: ObsSpec
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, obs: Mapping[str, Array]) -> DistParams:
+        h = ObservationEncoder(self.spec, self.config)(obs)
+        small = nn.initializers.variance_scaling(1e-4, "fan_in", "uniform")
+        mean = jnp.tanh(nn.Dense(ARM_DIMS, kernel_init=small, name="mean")(h))
+        offset = float(np.log(np.expm1(self.config.init_std - self.config.min_std)))  # softplus^-1
+        std = self.config.min_std + nn.softplus(nn.Dense(ARM_DIMS, kernel_init=small, name="std")(h) + offset)
+        logits = nn.Dense(GRIPPER_CLASSES, kernel_init=small, name="gripper_logits")(h)
+        return {"mean": mean, "std": std, "gripper_logits": logits}
+
+
+class Critic(nn.Module):
+    """Distributional Q(s, a): ``encode(obs) -> (B, F)``, ``head(features, actions (B, K, 5)) -> (B, K, A)``."""
+
+    spec: ObsSpec
+    config: NetworkConfig
+
+    def setup(self) -> None:
+        sizes = self.config.critic_head_sizes
+        self.encoder = ObservationEncoder(self.spec, self.config)
+        self.state_in = nn.Dense(sizes[0])
+        self.action_in = nn.Dense(sizes[0], use_bias=False)
+        self.hidden = [nn.Dense(size) for size in sizes[1:]]
+        self.out = nn.Dense(self.config.num_atoms)
+
+    def encode(self, obs: Mapping[str, Array]) -> Array:
+        return self.encoder(obs)
+
+    def head(self, features: Array, actions: Array) -> Array:
+        x = nn.elu(self.state_in(features)[:, None, :] + self.action_in(actions))
+        for layer in self.hidden:
+            x = nn.elu(layer(x))
+        return self.out(x)
+
+    def __call__(self, obs: Mapping[str, Array], actions: Array) -> Array:
+        return self.head(self.encode(obs), actions)
+
+
+def expected_q(logits: Array, atoms: Array) -> Array:
+    """E[Z] of categorical logits ``(..., A)`` over ``atoms`` ``(A,)``."""
+    return jnp.sum(jax.nn.softmax(logits, axis=-1) * atoms, axis=-1)
+
+
+def sample_actions(dist: Mapping[str, Array], rng: Array, num_samples: int) -> Array:
+    """Draw ``num_samples`` actions per distribution: params ``(..., .)`` -> ``(..., N, 5)``.
+
+    Same law as ``ActionDistribution.sample``: Gaussian arm clipped to [-1, 1] and a
+    categorical gripper class stored as a float.
+    """
+    mean, std = dist["mean"][..., None, :], dist["std"][..., None, :]
+    shape = dist["mean"].shape[:-1] + (num_samples,)
+    arm_key, grip_key = jax.random.split(rng)
+    arm = jnp.clip(mean + std * jax.random.normal(arm_key, shape + (ARM_DIMS,), mean.dtype), -1.0, 1.0)
+    grip = jax.random.categorical(grip_key, dist["gripper_logits"][..., None, :], shape=shape)
+    return jnp.concatenate([arm, grip[..., None].astype(arm.dtype)], axis=-1)

@@ -1,0 +1,135 @@
+"""The ``robotime`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _add_task_args(p: argparse.ArgumentParser, triplet_all: bool = False) -> None:
+    p.add_argument("--task", default="ministack", help="task name (default: ministack)")
+    p.add_argument("--triplet", default="1", help="object triplet: 1-5, train, heldout" + (", or all" if triplet_all else ""))
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _teacher_eval(args: argparse.Namespace) -> int:
+    from robotime.run.evaluate import evaluate
+    from robotime.tasks.registry import make_env, test_triplets
+    from robotime.teachers.base import batch_obs
+    from robotime.teachers.registry import make_teacher
+
+    triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
+    per_triplet = {}
+    for triplet in triplets:
+        env = make_env(args.task, triplet, obs_mode="state")
+        teacher = make_teacher(args.task, args.teacher, triplet)
+        result = evaluate(env, lambda o: teacher(batch_obs(o)).mode()[0], args.episodes, seed=args.seed,
+                          description=f"{args.teacher} on triplet {triplet}", show_progress=not args.quiet)
+        per_triplet[triplet] = result.as_dict()
+        lo, hi = result.ci95
+        print(f"triplet {triplet}: success {100 * result.success:5.1f} %  (95 % CI {100 * lo:.1f}-{100 * hi:.1f}, "
+              f"any step {100 * result.any_step_success:.1f} %, {args.episodes} episodes)")
+    if args.json:
+        out = {"task": args.task, "teacher": args.teacher, "episodes": args.episodes, "per_triplet": per_triplet}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=2))
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    import matplotlib.pyplot as plt
+
+    from robotime.tasks.registry import make_env
+
+    env = make_env(args.task, args.triplet, obs_mode="vision", image_size=args.size)
+    obs, _ = env.reset(seed=args.seed)
+    cams = [k for k in obs if obs[k].dtype == np.uint8]
+    fig, axes = plt.subplots(1, len(cams), figsize=(4 * len(cams), 4.3))
+    for ax, cam in zip(np.atleast_1d(axes), cams):
+        ax.imshow(obs[cam])
+        ax.set_title(f"{args.task} triplet {args.triplet}: {cam}")
+        ax.axis("off")
+    fig.tight_layout()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.out, dpi=100)
+    print(f"wrote {args.out} ({', '.join(cams)})")
+    return 0
+
+
+def _collect(args: argparse.Namespace) -> int:
+    from robotime.data.episodes import episode_success
+    from robotime.run.collect import collect_teacher_episodes
+
+    store = collect_teacher_episodes(args.task, args.triplet, args.teacher, args.episodes, args.out, seed=args.seed,
+                                     obs_mode=args.obs_mode, image_size=args.image_size,
+                                     show_progress=not args.quiet)
+    success = np.mean([episode_success(ep) for ep, _ in store.episodes()])
+    print(f"{len(store)} teacher episodes in {args.out} (success {100 * success:.1f} %)")
+    return 0
+
+
+def _export_minari(args: argparse.Namespace) -> int:
+    import warnings
+
+    from robotime.data.minari_export import export_minari
+
+    with warnings.catch_warnings():  # Minari nags about optional metadata (author, permalink, eval env)
+        warnings.filterwarnings("ignore", category=UserWarning, module="minari")
+        dataset = export_minari(args.directory, args.out, minari_root=args.root)
+    print(f"exported {dataset.total_episodes} episodes ({dataset.total_steps} steps) as Minari dataset {args.out!r}"
+          f" to {dataset.storage.data_path if hasattr(dataset, 'storage') else args.root}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="robotime", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("teacher-eval", help="success rate of a teacher per triplet, with 95 %% CIs")
+    _add_task_args(p, triplet_all=True)
+    p.add_argument("--teacher", required=True, help="mastery or generalization")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--json", help="write the results to this JSON file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_teacher_eval)
+
+    p = sub.add_parser("collect", help="collect teacher episodes into an episode store (resumes)")
+    _add_task_args(p)
+    p.add_argument("--teacher", required=True, help="mastery or generalization")
+    p.add_argument("--episodes", type=int, required=True, help="episodes the store should hold")
+    p.add_argument("--out", required=True, help="store directory")
+    p.add_argument("--obs-mode", default="state", choices=["state", "vision"],
+                   help="vision also stores the two cameras (and the teacher's privileged state)")
+    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_collect)
+
+    p = sub.add_parser("export-minari", help="export an episode store as a Minari dataset")
+    p.add_argument("directory", help="episode store directory")
+    p.add_argument("--out", required=True, help="Minari dataset id, e.g. robotime/ministack-1-generalization-v0")
+    p.add_argument("--root", help="Minari datasets directory (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    p.set_defaults(func=_export_minari)
+
+    p = sub.add_parser("render", help="save an image of each camera")
+    _add_task_args(p)
+    p.add_argument("--size", type=int, default=320, help="camera resolution in pixels")
+    p.add_argument("--out", default="frames.png")
+    p.set_defaults(func=_render)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"robotime {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

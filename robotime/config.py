@@ -1,0 +1,131 @@
+"""RunConfig: everything one budgeted training run needs, validated at construction."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A run configuration that cannot work; the message names the field and the fix."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One run of one method on one task/triplet/teacher under a budget of episodes.
+
+    budget            N: episodes of robot time, offline (teacher) and online (student)
+    offline_fraction  p: n_offline = round(p·N) teacher episodes, the rest online
+    updates_per_step  gradient steps per environment step of the student (paper: 0.2)
+    offline_updates   gradient steps of offline-only methods (BC, CRR) and of AWAC's
+                      offline phase (the paper: 1M for offline methods, 500k for AWAC)
+    offline_batch_fraction  share of each batch drawn from D when D and B are mixed
+    beta              prior mixture weight of the teacher (None: the method's default)
+    eta               temperature of the exponential weights
+    eval_every        evaluate every this many episodes used (and every
+                      ``offline_eval_every`` gradient steps for offline-only methods)
+    """
+
+    task: str = "ministack"
+    triplet: str = "1"
+    teacher: str = "generalization"
+    method: str = "r-crr"
+    budget: int = 300
+    offline_fraction: float = 0.5
+    seed: int = 0
+    obs_mode: str = "state"
+    image_size: int = 64
+    batch_size: int = 64
+    updates_per_step: float = 1.0
+    offline_updates: int = 20_000
+    offline_batch_fraction: float = 0.5
+    beta: float | None = None
+    eta: float = 1.0
+    num_samples: int = 20
+    discount: float = 0.99
+    n_step: int = 5
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    hidden: tuple[int, ...] = (256, 256)
+    target_update_period: int = 100
+    eval_every: int = 50
+    offline_eval_every: int = 5_000
+    eval_episodes_during: int = 20
+    eval_episodes: int = 100
+    checkpoint_every: int = 10
+    dataset_cache: str = field(default="runs/.datasets")
+
+    def __post_init__(self) -> None:
+        from robotime.agents.methods import METHODS
+        from robotime.tasks.registry import TASKS, triplet_names
+        from robotime.teachers.registry import TEACHER_NAMES
+
+        def bad(name: str, why: str) -> ConfigError:
+            return ConfigError(f"RunConfig.{name}={getattr(self, name)!r}: {why}")
+
+        object.__setattr__(self, "triplet", str(self.triplet))
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+        if self.task not in TASKS:
+            raise bad("task", f"unknown task; choose one of {TASKS}")
+        if self.triplet not in triplet_names(self.task):
+            raise bad("triplet", f"choose one of {triplet_names(self.task)}")
+        if self.teacher not in TEACHER_NAMES:
+            raise bad("teacher", f"choose one of {TEACHER_NAMES}")
+        if self.method not in METHODS:
+            raise bad("method", f"unknown method; choose one of {sorted(METHODS)}")
+        if self.obs_mode not in ("state", "vision"):
+            raise bad("obs_mode", "the student observes 'state' or 'vision' (cameras + proprioception)")
+        if self.budget < 1:
+            raise bad("budget", "the budget is a number of episodes, at least 1")
+        if not 0.0 <= self.offline_fraction <= 1.0:
+            raise bad("offline_fraction", "must lie in [0, 1]")
+        method = METHODS[self.method]
+        if method.offline_only and self.n_online:
+            raise bad("offline_fraction", f"{self.method} learns from teacher data only: use --offline-fraction 1")
+        if method.needs_offline and self.n_offline == 0:
+            raise bad("offline_fraction", f"{self.method} needs teacher episodes: use a fraction above 0")
+        if method.needs_online and self.n_online == 0:
+            raise bad("offline_fraction", f"{self.method} needs student episodes: use a fraction below 1")
+        for name in ("batch_size", "num_samples", "n_step", "eval_every", "eval_episodes", "checkpoint_every",
+                     "target_update_period", "offline_eval_every"):
+            if getattr(self, name) < 1:
+                raise bad(name, "must be a positive integer")
+        if self.updates_per_step <= 0:
+            raise bad("updates_per_step", "must be positive (the paper uses 0.2: 1 gradient step per 5 actor steps)")
+        if not 0.0 < self.discount < 1.0:
+            raise bad("discount", "must lie in (0, 1)")
+        if self.eta <= 0:
+            raise bad("eta", "the temperature must be positive")
+        if self.beta is not None and not 0.0 <= self.beta <= 1.0:
+            raise bad("beta", "the teacher's mixture weight must lie in [0, 1]")
+        if not 0.0 <= self.offline_batch_fraction <= 1.0:
+            raise bad("offline_batch_fraction", "must lie in [0, 1]")
+
+    @property
+    def n_offline(self) -> int:
+        return int(round(self.offline_fraction * self.budget))
+
+    @property
+    def n_online(self) -> int:
+        return self.budget - self.n_offline
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "RunConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown RunConfig fields {unknown}; known fields: {sorted(known)}")
+        return cls(**data)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "RunConfig":
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{path} is not valid JSON ({err}); delete it or fix it by hand") from err

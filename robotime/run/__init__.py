@@ -1,0 +1,1 @@
+"""Running policies on tasks: actors, evaluation, the budgeted training run."""

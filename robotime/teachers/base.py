@@ -1,0 +1,42 @@
+"""What a teacher is: anything that maps a batch of observations to an action distribution."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from robotime.distributions import ACTION_DIMS, ActionDistribution
+
+
+class Teacher(Protocol):
+    """Maps batched observations (dict of arrays with a leading batch axis; privileged
+    keys allowed) to an ``ActionDistribution`` with the same batch size."""
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> ActionDistribution: ...
+
+
+def batch_obs(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Add a leading batch axis to one observation."""
+    return {k: np.asarray(v)[None] for k, v in obs.items()}
+
+
+def check_teacher(teacher: Teacher, env: gym.Env, obs: dict[str, np.ndarray]) -> None:
+    """Fail early, with the fix, when a teacher does not fit an environment."""
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box) or space.shape != (ACTION_DIMS,):
+        raise ValueError(
+            f"robotime needs a Box action space of shape ({ACTION_DIMS},) (arm x, y, z, yaw in "
+            f"[-1, 1] and a gripper class 0/1); the environment has {space}"
+        )
+    dist = teacher(batch_obs(obs))
+    if not isinstance(dist, ActionDistribution):
+        raise TypeError(
+            f"a teacher must return robotime.distributions.ActionDistribution; {type(teacher).__name__} "
+            f"returned {type(dist).__name__}"
+        )
+    if dist.mean.shape[0] != 1:
+        raise ValueError(f"the teacher returned a batch of {dist.mean.shape[0]} for a batch of 1 observation")
+    if not all(np.all(np.isfinite(p)) for p in dist.params().values()):
+        raise ValueError(f"the teacher returned non-finite distribution parameters: {dist.params()}")

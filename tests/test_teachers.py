@@ -1,0 +1,91 @@
+"""Scripted teachers and the action distribution they return."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from robotime.distributions import ActionDistribution, log_prob
+from robotime.run.actors import rollout, teacher_actor
+from robotime.tasks.ministack.env import MiniStackEnv
+from robotime.teachers.base import batch_obs, check_teacher
+from robotime.teachers.registry import make_teacher
+
+
+def _random_states(n=30):
+    env, rng = MiniStackEnv(triplet="train"), np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    states = []
+    for i in range(n):
+        obs, *_ = env.step(rng.uniform([-1, -1, -1, -1, 0], 1).astype(np.float32))
+        states.append(obs)
+    return {k: np.stack([s[k] for s in states]) for k in states[0]}
+
+
+@pytest.mark.parametrize("name", ["mastery", "generalization"])
+def test_teacher_distribution_is_valid_at_arbitrary_states(name):
+    obs = _random_states()
+    dist = make_teacher("ministack", name, "1")(obs)
+    assert dist.mean.shape == (30, 4) and dist.gripper_logits.shape == (30, 2)
+    mode = dist.mode()
+    assert np.all(mode[:, :4] >= -1) and np.all(mode[:, :4] <= 1) and set(np.unique(mode[:, 4])) <= {0.0, 1.0}
+    samples = dist.sample(np.random.default_rng(1))
+    lp = dist.log_prob(samples)
+    assert lp.shape == (30,) and np.all(np.isfinite(lp))
+    assert np.all(dist.log_prob(mode) >= lp - 1e-5)  # the mode is at least as likely as any sample
+
+
+def test_teacher_is_markovian():
+    obs = _random_states(10)
+    teacher = make_teacher("ministack", "generalization", "2")
+    batched = teacher(obs)
+    for i in range(10):
+        single = teacher({k: v[i:i + 1] for k, v in obs.items()})
+        np.testing.assert_allclose(single.mean[0], batched.mean[i])
+    np.testing.assert_allclose(teacher(obs).mean, batched.mean)
+
+
+def test_log_prob_matches_the_gaussian_and_categorical_by_hand():
+    params = {"mean": np.zeros((1, 4)), "std": np.full((1, 4), 0.5), "gripper_logits": np.log([[0.25, 0.75]])}
+    action = np.array([[0.5, 0.0, 0.0, 0.0, 1.0]])
+    gauss = 4 * (-np.log(0.5) - 0.5 * np.log(2 * np.pi)) - 0.5 * 1.0
+    np.testing.assert_allclose(log_prob(params, action), gauss + np.log(0.75), rtol=1e-6)
+
+
+def test_distribution_rejects_bad_parameters():
+    with pytest.raises(ValueError, match="std"):
+        ActionDistribution(np.zeros((1, 4)), np.zeros((1, 4)), np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="gripper_logits"):
+        ActionDistribution(np.zeros((1, 4)), np.ones((1, 4)), np.zeros((1, 3)))
+
+
+def test_teacher_needs_privileged_state_and_says_so():
+    env = MiniStackEnv(obs_mode="vision", image_size=16)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ValueError, match="obs_mode='state' or 'both'"):
+        make_teacher("ministack", "mastery", "1")(batch_obs(obs))
+
+
+def test_check_teacher_rejects_a_mismatched_action_space():
+    env = MiniStackEnv()
+    obs, _ = env.reset(seed=0)
+    teacher = make_teacher("ministack", "mastery", "1")
+    check_teacher(teacher, env, obs)
+    env.action_space = gym.spaces.Box(-1, 1, (7,), np.float32)
+    with pytest.raises(ValueError, match="action space"):
+        check_teacher(teacher, env, obs)
+
+
+def test_rollout_stores_behaviour_and_teacher_for_every_step():
+    env = MiniStackEnv(triplet="4")
+    teacher = make_teacher("ministack", "mastery", "4")
+    ep = rollout(env, teacher_actor(teacher, np.random.default_rng(0)), teacher, seed=5, teacher_is_behaviour=True)
+    T = len(ep["actions"])
+    assert ep["obs"]["proprio"].shape[0] == T + 1
+    assert ep["behaviour"]["mean"].shape == ep["teacher"]["mean"].shape == (T, 4)
+    relabelled = teacher({k: v[:-1] for k, v in ep["obs"].items()})
+    np.testing.assert_allclose(relabelled.mean, ep["teacher"]["mean"], rtol=1e-6)
+
+
+def test_unknown_teacher_is_a_clear_error():
+    with pytest.raises(ValueError, match="mastery"):
+        make_teacher("ministack", "expert", "1")
