@@ -50,7 +50,6 @@ class RunConfig:
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
     hidden: tuple[int, ...] = (256, 256)
-    target_update_period: int = 100
     eval_every: int = 50
     offline_eval_every: int = 5_000
     eval_episodes_during: int = 20
@@ -82,15 +81,8 @@ class RunConfig:
             raise bad("budget", "the budget is a number of episodes, at least 1")
         if not 0.0 <= self.offline_fraction <= 1.0:
             raise bad("offline_fraction", "must lie in [0, 1]")
-        method = METHODS[self.method]
-        if method.offline_only and self.n_online:
-            raise bad("offline_fraction", f"{self.method} learns from teacher data only: use --offline-fraction 1")
-        if method.needs_offline and self.n_offline == 0:
-            raise bad("offline_fraction", f"{self.method} needs teacher episodes: use a fraction above 0")
-        if method.needs_online and self.n_online == 0:
-            raise bad("offline_fraction", f"{self.method} needs student episodes: use a fraction below 1")
         for name in ("batch_size", "num_samples", "n_step", "eval_every", "eval_episodes", "checkpoint_every",
-                     "target_update_period", "offline_eval_every"):
+                     "offline_eval_every"):
             if getattr(self, name) < 1:
                 raise bad(name, "must be a positive integer")
         if self.updates_per_step <= 0:
@@ -101,8 +93,29 @@ class RunConfig:
             raise bad("eta", "the temperature must be positive")
         if self.beta is not None and not 0.0 <= self.beta <= 1.0:
             raise bad("beta", "the teacher's mixture weight must lie in [0, 1]")
-        if not 0.0 <= self.offline_batch_fraction <= 1.0:
-            raise bad("offline_batch_fraction", "must lie in [0, 1]")
+        if not 0.0 < self.offline_batch_fraction < 1.0:
+            raise bad("offline_batch_fraction", "must lie in (0, 1) (the paper: 0.5)")
+        try:
+            method = self.method_row()
+        except ValueError as err:
+            raise ConfigError(f"RunConfig: {err}") from err
+        if method.data == "D" and self.n_online:
+            raise bad("offline_fraction", f"{self.method} learns from teacher episodes only: use an offline fraction of 1")
+        if method.data == "B" and self.n_offline:
+            raise bad("offline_fraction", f"{self.method} learns from student episodes only: use an offline fraction of 0")
+        if method.data in ("D", "scheduled") and self.n_offline == 0:
+            raise bad("offline_fraction", f"{self.method} needs teacher episodes: use a fraction above 0")
+        if method.data != "D" and self.n_online == 0:
+            raise bad("offline_fraction", f"{self.method} needs student episodes: use a fraction below 1")
+
+    def method_row(self):
+        """The method-table row with this run's beta, eta and batch fraction."""
+        from robotime.agents.methods import get_method
+
+        overrides = {"temperature": self.eta, "offline_batch_fraction": self.offline_batch_fraction}
+        if self.beta is not None:
+            overrides["beta"] = self.beta
+        return get_method(self.method, **overrides)
 
     @property
     def n_offline(self) -> int:

@@ -6,11 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
-from robotime.data.episodes import EpisodeStore, obs_spec
+import gymnasium as gym
+
+from robotime.data.episodes import EpisodeStore, episode_success, obs_spec
 from robotime.progress import progress_bar
 from robotime.run.actors import rollout, teacher_actor
 from robotime.tasks.registry import make_env
-from robotime.teachers.base import check_teacher
+from robotime.teachers.base import Teacher, check_teacher
 from robotime.teachers.registry import make_teacher
 
 OBS_MODE_OF_DATA = {"state": "state", "vision": "both"}  # vision students keep the teacher's privileged state
@@ -21,30 +23,40 @@ def episode_seed(seed: int, slot: int) -> int:
     return seed * 1_000_003 + slot
 
 
-def collect_teacher_episodes(task: str, triplet: str, teacher_name: str, episodes: int, out: str | Path,
-                             seed: int = 0, obs_mode: str = "state", image_size: int = 64,
-                             show_progress: bool = True) -> EpisodeStore:
-    """Fill ``out`` with ``episodes`` teacher episodes; completed ones already there count."""
-    env = make_env(task, triplet, obs_mode=OBS_MODE_OF_DATA[obs_mode], image_size=image_size)
-    teacher = make_teacher(task, teacher_name, triplet)
-    spec = {"task": task, "triplet": str(triplet), "teacher": teacher_name, "policy": "teacher", "seed": seed,
-            "obs": obs_spec(env.observation_space), "action_dims": 5}
-    store = EpisodeStore(out, spec)
+def collect_into_store(store: EpisodeStore, env: gym.Env, teacher: Teacher, episodes: int, seed: int,
+                       show_progress: bool = True) -> EpisodeStore:
+    """Fill ``store`` with ``episodes`` episodes of ``teacher``; completed ones already
+    there count, and slots whose process died are collected again."""
     partial = store.discard_partial()
     if partial:
-        print(f"collect: {len(partial)} episode(s) in {out} were cut off mid-collection and are collected again")
-    rng = np.random.default_rng(seed)
-    with progress_bar(show_progress) as bar:
-        job = bar.add_task(f"teacher episodes -> {out}", total=episodes, completed=min(len(store), episodes))
+        print(f"collect: {len(partial)} episode(s) in {store.directory} were cut off mid-collection; collecting them again")
+    spec = store.spec
+    meta = {"task": spec.get("task"), "triplet": spec.get("triplet"), "teacher": spec.get("teacher"), "policy": "teacher"}
+    with progress_bar(show_progress and len(store) < episodes) as bar:
+        job = bar.add_task(f"teacher episodes -> {store.directory}", total=episodes, completed=min(len(store), episodes))
         checked = False
         while len(store) < episodes:
-            meta = {"task": task, "triplet": str(triplet), "teacher": teacher_name, "policy": "teacher"}
             slot = store.begin_episode(meta)
             if not checked:
-                check_teacher(teacher, env, env.reset(seed=0)[0])
+                check_teacher(teacher, env, env.reset(seed=episode_seed(seed, slot))[0])
                 checked = True
             rng = np.random.default_rng([seed, slot])
             ep = rollout(env, teacher_actor(teacher, rng), teacher, episode_seed(seed, slot), teacher_is_behaviour=True)
-            store.append(ep, {**meta, "seed": episode_seed(seed, slot), "success": bool(ep["success"][-1])}, slot=slot)
+            store.append(ep, {**meta, "seed": episode_seed(seed, slot), "success": episode_success(ep)}, slot=slot)
             bar.update(job, completed=len(store))
     return store
+
+
+def dataset_spec(task: str, triplet: str, teacher: str, seed: int, env: gym.Env) -> dict:
+    """The spec of a teacher dataset: what it was collected with and what it holds."""
+    return {"task": task, "triplet": str(triplet), "teacher": teacher, "policy": "teacher", "seed": seed,
+            "obs": obs_spec(env.observation_space), "action_dims": 5}
+
+
+def collect_teacher_episodes(task: str, triplet: str, teacher_name: str, episodes: int, out: str | Path,
+                             seed: int = 0, obs_mode: str = "state", image_size: int = 64,
+                             show_progress: bool = True) -> EpisodeStore:
+    """Fill the store ``out`` with ``episodes`` episodes of a named teacher on a task."""
+    env = make_env(task, triplet, obs_mode=OBS_MODE_OF_DATA[obs_mode], image_size=image_size)
+    store = EpisodeStore(out, dataset_spec(task, triplet, teacher_name, seed, env))
+    return collect_into_store(store, env, make_teacher(task, teacher_name, triplet), episodes, seed, show_progress)

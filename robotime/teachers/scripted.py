@@ -39,10 +39,10 @@ class TeacherKnobs:
 
 
 TEACHERS = {
-    "mastery": TeacherKnobs(yaw_bias=0.0, yaw_error=0.5, placement_error=0.013,
+    "mastery": TeacherKnobs(yaw_bias=0.7, yaw_error=0.4, placement_error=0.013,
                             release_gap=0.006, arm_std=0.2),
-    "generalization": TeacherKnobs(yaw_bias=1.1, yaw_error=0.3, placement_error=0.02,
-                                   release_gap=0.03, arm_std=0.25),
+    "generalization": TeacherKnobs(yaw_bias=1.2, yaw_error=0.3, placement_error=0.02,
+                                   release_gap=0.033, arm_std=0.25),
 }
 
 
@@ -82,7 +82,7 @@ class ScriptedTeacher:
         proprio = np.atleast_2d(obs["proprio"])
         objects = np.atleast_2d(obs["objects"])
         sizes = np.atleast_2d(obs["object_sizes"])
-        rows = [self._act(p, o.reshape(3, 7), s.reshape(3, 3)) for p, o, s in zip(proprio, objects, sizes)]
+        rows = [self._act(p, o[:21].reshape(3, 7), s.reshape(3, 3)) for p, o, s in zip(proprio, objects, sizes)]
         mean = np.stack([r[0] for r in rows]).astype(np.float32)
         close = np.array([r[1] for r in rows])
         logits = np.where(close[:, None], [-GRIPPER_LOGIT, GRIPPER_LOGIT], [GRIPPER_LOGIT, -GRIPPER_LOGIT])

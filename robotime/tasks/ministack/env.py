@@ -7,7 +7,8 @@ clipped to the workspace box), then the gripper command (< 0.5 open, >= 0.5 clos
 Observations (dict):
   proprio      float32 (11): pinch position (3), yaw (1), finger gap (1), grasp flag (1),
                previous action (5)
-  objects      float32 (21): red, green, blue poses, each position (3) + quaternion wxyz (4)
+  objects      float32 (30): red, green, blue poses, each position (3) + quaternion wxyz (4),
+               then each object's position relative to the pinch point (3 x 3), as in RGB-stacking
   object_sizes float32 (9):  half extents of red, green, blue in their resting frames
   camera_left, camera_right  uint8 (H, W, 3), only in the ``vision`` and ``both`` modes
 
@@ -39,6 +40,7 @@ MAX_VELOCITY = np.array([0.15, 0.15, 0.15, 1.5])  # m/s, m/s, m/s, rad/s
 OBS_MODES = ("state", "vision", "both")
 SPAWN_HALF = 0.09  # objects and gripper start in [-SPAWN_HALF, SPAWN_HALF]^2
 PROPRIO_DIMS = 11
+OBJECT_DIMS = 30
 
 ObsMode = Literal["state", "vision", "both"]
 
@@ -81,7 +83,7 @@ class MiniStackEnv(gym.Env):
             "proprio": gym.spaces.Box(-np.inf, np.inf, (PROPRIO_DIMS,), np.float32)
         }
         if obs_mode in ("state", "both"):
-            spaces["objects"] = gym.spaces.Box(-np.inf, np.inf, (21,), np.float32)
+            spaces["objects"] = gym.spaces.Box(-np.inf, np.inf, (OBJECT_DIMS,), np.float32)
             spaces["object_sizes"] = gym.spaces.Box(0, np.inf, (9,), np.float32)
         if obs_mode in ("vision", "both"):
             for cam in CAMERAS:
@@ -213,7 +215,9 @@ class MiniStackEnv(gym.Env):
             d.qpos[:4], [d.qpos[4] + d.qpos[5], float(contacts.grasped is not None)], self._prev_action,
         ]).astype(np.float32)}
         if self.obs_mode != "vision":
-            obs["objects"] = self.object_poses().reshape(-1).astype(np.float32)
+            poses = self.object_poses()
+            offsets = poses[:, :3] - d.qpos[None, :3]
+            obs["objects"] = np.concatenate([poses.reshape(-1), offsets.reshape(-1)]).astype(np.float32)
             obs["object_sizes"] = self._sizes.copy()
         if self.obs_mode != "state":
             for cam in CAMERAS:

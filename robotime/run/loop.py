@@ -1,0 +1,341 @@
+"""The budgeted training run: plan, collect, train, evaluate, record (DESIGN.md).
+
+``train(config, out)`` runs one method on one task under a budget of episodes and
+leaves in ``out``:
+
+    config.json        the RunConfig
+    online/            every student episode (an episode store), saved as it completes
+    checkpoint.msgpack learner state at the last checkpoint, with progress.json
+    metrics.jsonl      one JSON line per evaluation and per training report
+    tb/                the same metrics for TensorBoard
+    result.json        the final result
+
+A run killed at any point resumes from ``out``: the student episodes on disk are the
+episodes used (none counted twice, none lost), the learner restarts from its last
+checkpoint and the gradient steps due are recomputed from the environment steps.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import jax
+import numpy as np
+from tensorboardX import SummaryWriter
+
+from robotime.agents.critic import CriticConfig
+from robotime.agents.learner import Learner, LearnerConfig, LearnerState
+from robotime.agents.methods import Method
+from robotime.agents.networks import NetworkConfig
+from robotime.config import ConfigError, RunConfig
+from robotime.data.episodes import EpisodeStore, episode_success
+from robotime.data.replay import MixedSampler, Replay
+from robotime.distributions import ActionDistribution
+from robotime.progress import progress_bar
+from robotime.run.actors import rollout
+from robotime.run.budget import awac_schedule_steps, updates_due
+from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
+from robotime.run.evaluate import EvalResult, evaluate
+from robotime.tasks.registry import make_env
+from robotime.teachers.base import Teacher, batch_obs, check_teacher
+from robotime.teachers.registry import make_teacher
+
+CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
+
+
+def student_keys(space: gym.spaces.Dict, obs_mode: str) -> tuple[str, ...]:
+    """The observation keys a student sees: every vector key (state), or the cameras
+    plus ``proprio`` (vision)."""
+    images = [k for k, s in space.items() if len(s.shape) == 3]
+    vectors = [k for k, s in space.items() if len(s.shape) == 1]
+    if obs_mode == "vision":
+        if not images:
+            raise ConfigError("obs_mode='vision' needs camera observations; the environment has none "
+                              f"(keys {sorted(space)}); make it with cameras or use obs_mode='state'")
+        return tuple(images + [k for k in vectors if k == "proprio"])
+    return tuple(vectors)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+@dataclass
+class _Progress:
+    gradient_steps: int = 0
+    online_env_steps: int = 0  # of the episodes the checkpointed learner has trained on
+
+
+class Run:
+    """One run's directory, data, learner and bookkeeping (see module docstring)."""
+
+    def __init__(self, config: RunConfig, out: str | Path, env: gym.Env | None = None,
+                 teacher: Teacher | None = None, eval_env: gym.Env | None = None,
+                 show_progress: bool = True):
+        self.config, self.out, self.show_progress = config, Path(out), show_progress
+        self.method: Method = config.method_row()
+        self.custom_env = env is not None
+        data_mode = OBS_MODE_OF_DATA[config.obs_mode]
+        self.env = env or make_env(config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size,
+                                   reward="sparse")
+        self.eval_env = eval_env or (self.env if self.custom_env else make_env(
+            config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
+        self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
+        self.keys = student_keys(self.env.observation_space, config.obs_mode)
+        self._check_directory()
+
+    # -- set-up ----------------------------------------------------------------------
+    def _check_directory(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        path = self.out / "config.json"
+        if path.exists():
+            stored = RunConfig.load(path)
+            if stored != self.config:
+                diff = {k: (v, self.config.to_dict()[k]) for k, v in stored.to_dict().items()
+                        if v != self.config.to_dict()[k]}
+                raise ConfigError(f"{self.out} holds another run (fields differ, stored vs given: {diff}); "
+                                  "resume it with the same settings or choose another --out")
+        else:
+            _write_json(path, self.config.to_dict())
+
+    def _dataset_dir(self) -> Path:
+        c = self.config
+        if self.custom_env:
+            return self.out / "offline"
+        name = f"{c.task}-{c.triplet}-{c.teacher}-{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-n{c.n_offline}-s{c.seed}"
+        return Path(c.dataset_cache) / name
+
+    def _learner(self) -> Learner:
+        c = self.config
+        schedule_steps = awac_schedule_steps(c.offline_updates) if self.method.schedule else 1_100_000
+        cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden), critic=CriticConfig(),
+                            actor_learning_rate=c.actor_lr, critic_learning_rate=c.critic_lr,
+                            num_action_samples=c.num_samples, schedule_steps=schedule_steps)
+        return Learner(self.method, dict(self.env.observation_space.spaces), cfg, obs_keys=self.keys)
+
+    # -- pieces ----------------------------------------------------------------------
+    def _student_actor(self, learner: Learner, state: LearnerState, key: jax.Array):
+        counter = iter(range(1 << 30))
+
+        def act(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:
+            student_obs = {k: obs[k][None] for k in self.keys}
+            action, params = learner.act(state.actor_params, student_obs, jax.random.fold_in(key, next(counter)))
+            return np.asarray(action[0]), ActionDistribution.from_params(jax.device_get(params))
+
+        return act
+
+    def _evaluate(self, learner: Learner, state: LearnerState, episodes: int, label: str) -> EvalResult:
+        def policy(obs: dict[str, np.ndarray]) -> np.ndarray:
+            return np.asarray(learner.mode_action(state.actor_params, {k: obs[k][None] for k in self.keys})[0])
+
+        return evaluate(self.eval_env, policy, episodes, seed=self.config.seed, description=label,
+                        show_progress=self.show_progress)
+
+    def _teacher_success(self) -> EvalResult:
+        """The teacher under the same evaluation (same seeds and episodes), cached."""
+        c = self.config
+        cache = None if self.custom_env else (
+            Path(c.dataset_cache) / f"teacher-eval-{c.task}-{c.triplet}-{c.teacher}-m{c.eval_episodes}-s{c.seed}.json")
+        if cache is not None and cache.exists():
+            d = json.loads(cache.read_text())
+            return EvalResult(d["success"], tuple(d["ci95"]), d["any_step_success"], d["episodes"])
+        env = self.env if self.custom_env else make_env(c.task, c.triplet, obs_mode="state")
+        result = evaluate(env, lambda o: self.teacher(batch_obs(o)).mode()[0], c.eval_episodes, seed=c.seed,
+                          description="teacher", show_progress=self.show_progress)
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            _write_json(cache, result.as_dict())
+        return result
+
+    # -- the run ---------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        c, m = self.config, self.method
+        if (self.out / RESULT).exists():
+            return json.loads((self.out / RESULT).read_text())
+        start = time.time()
+        obs0, _ = self.env.reset(seed=c.seed)
+        check_teacher(self.teacher, self.env, obs0)
+        spec = dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env)
+        offline_eps = []
+        if c.n_offline:
+            store = collect_into_store(EpisodeStore(self._dataset_dir(), spec), self.env, self.teacher,
+                                       c.n_offline, c.seed, self.show_progress)
+            offline_eps = [ep for ep, _ in store.episodes()]
+        offline = Replay.from_episodes(offline_eps, offline=True) if offline_eps else Replay(2, offline=True)
+        online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
+        online_store.discard_partial()
+        online_eps = [ep for ep, _ in online_store.episodes()]
+        if len(online_eps) > c.n_online:
+            raise ConfigError(f"{self.out / 'online'} holds {len(online_eps)} student episodes, more than the "
+                              f"budget's {c.n_online}; it belongs to another run")
+        steps_per_episode = len(offline_eps[0]["actions"]) if offline_eps else 100
+        online = Replay(max(2, c.n_online * (steps_per_episode + 1)), offline=False)
+        for ep in online_eps:
+            online.add_episode(ep)
+
+        learner = self._learner()
+        state, progress = self._restore(learner)
+        offline_phase = c.offline_updates if (m.schedule is not None or m.offline_only) else 0
+        sampler = MixedSampler(offline, online, self._batch_fraction(learner))
+        writer = SummaryWriter(str(self.out / "tb"))
+        metrics_file = (self.out / "metrics.jsonl").open("a")
+        recorder = _Recorder(metrics_file, writer, start)
+        recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
+                        "gradient_steps": progress.gradient_steps})
+
+        def train_until(target_steps: int, bar_task: Any, bar: Any) -> None:
+            nonlocal state
+            while progress.gradient_steps < target_steps:
+                rng = np.random.default_rng([c.seed, progress.gradient_steps])
+                batch = sampler.sample(rng, c.batch_size, c.n_step, c.discount, step=progress.gradient_steps)
+                batch = {**batch, "obs": {k: batch["obs"][k] for k in self.keys},
+                         "next_obs": {k: batch["next_obs"][k] for k in self.keys}}
+                state, metrics = learner.update(state, batch, jax.random.PRNGKey(c.seed * 7919 + progress.gradient_steps))
+                progress.gradient_steps += 1
+                if progress.gradient_steps % 200 == 0:
+                    recorder.train(progress.gradient_steps, n_used(), jax.device_get(metrics))
+                    bar.update(bar_task, description=describe())
+
+        def n_used() -> int:
+            return len(offline_eps) + len(online_eps)
+
+        last_eval: dict[str, float] = {}
+
+        def describe() -> str:
+            online_success = np.mean([episode_success(e) for e in online_eps[-20:]]) if online_eps else float("nan")
+            ev = f" eval {last_eval['success']:.2f}" if last_eval else ""
+            return (f"{m.name}: episodes {n_used()}/{c.budget} | student success (last 20) {online_success:.2f}"
+                    f"{ev} | grad steps {progress.gradient_steps}")
+
+        def do_eval(label: str) -> None:
+            result = self._evaluate(learner, state, c.eval_episodes_during, label)
+            last_eval.update(success=result.success)
+            recorder.eval(progress.gradient_steps, n_used(), len(online_eps), result)
+
+        with progress_bar(self.show_progress) as bar:
+            total = c.offline_updates if m.offline_only else c.n_online
+            done = progress.gradient_steps if m.offline_only else len(online_eps)
+            task = bar.add_task(describe(), total=total, completed=done)
+            while progress.gradient_steps < offline_phase:  # offline-only methods and AWAC's first phase
+                next_stop = (progress.gradient_steps // c.offline_eval_every + 1) * c.offline_eval_every
+                train_until(min(next_stop, offline_phase), task, bar)
+                if m.offline_only:
+                    bar.update(task, completed=progress.gradient_steps)
+                self._checkpoint(learner, state, progress)
+                if progress.gradient_steps < offline_phase:
+                    do_eval("eval")
+            # Student episodes; after a resume, first the updates due for episodes on disk.
+            progress.online_env_steps = sum(len(e["actions"]) for e in online_eps)
+            train_until(updates_due(progress.online_env_steps, c.updates_per_step, offline_phase), task, bar)
+            while len(online_eps) < c.n_online:
+                slot = online_store.begin_episode({"policy": "student"})
+                actor = self._student_actor(learner, state, jax.random.PRNGKey(c.seed * 104_729 + slot))
+                ep = rollout(self.env, actor, self.teacher, seed=_online_seed(c.seed, slot))
+                online_store.append(ep, {"policy": "student", "seed": _online_seed(c.seed, slot),
+                                         "success": episode_success(ep), "gradient_steps": progress.gradient_steps},
+                                    slot=slot)
+                online_eps.append(ep)
+                online.add_episode(ep)
+                progress.online_env_steps += len(ep["actions"])
+                train_until(updates_due(progress.online_env_steps, c.updates_per_step, offline_phase), task, bar)
+                bar.update(task, completed=len(online_eps), description=describe())
+                if len(online_eps) % c.checkpoint_every == 0:
+                    self._checkpoint(learner, state, progress)
+                if n_used() % c.eval_every == 0 and len(online_eps) < c.n_online:
+                    do_eval("eval")
+            self._checkpoint(learner, state, progress)
+
+        final = self._evaluate(learner, state, c.eval_episodes, "final eval")
+        recorder.eval(progress.gradient_steps, n_used(), len(online_eps), final)
+        teacher = self._teacher_success()
+        result = {
+            "method": m.name, "task": c.task, "triplet": c.triplet, "teacher": c.teacher,
+            "obs_mode": c.obs_mode, "budget": c.budget, "offline_fraction": c.offline_fraction, "seed": c.seed,
+            "beta": m.beta, "eta": c.eta, "final_success": final.success, "success_ci95": list(final.ci95),
+            "final_any_step_success": final.any_step_success, "eval_episodes": final.episodes,
+            "teacher_success": teacher.success, "teacher_ci95": list(teacher.ci95),
+            "episodes_used": n_used(), "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
+            "online_student_success": float(np.mean([episode_success(e) for e in online_eps])) if online_eps else None,
+            "gradient_steps": progress.gradient_steps, "updates_per_step": c.updates_per_step,
+            "wall_seconds": recorder.wall_seconds(),
+        }
+        _write_json(self.out / RESULT, result)
+        recorder.event({"kind": "end", **result})
+        metrics_file.close()
+        writer.close()
+        return result
+
+    def _batch_fraction(self, learner: Learner):
+        schedule_steps = learner.config.schedule_steps
+        return lambda step: self.method.offline_fraction(step / schedule_steps)
+
+    def _checkpoint(self, learner: Learner, state: LearnerState, progress: _Progress) -> None:
+        tmp = self.out / (CHECKPOINT + ".tmp")
+        tmp.write_bytes(learner.state_to_bytes(state))
+        os.replace(tmp, self.out / CHECKPOINT)
+        _write_json(self.out / PROGRESS, progress.__dict__)
+
+    def _restore(self, learner: Learner) -> tuple[LearnerState, _Progress]:
+        path = self.out / CHECKPOINT
+        if not path.exists():
+            return learner.init(jax.random.PRNGKey(self.config.seed)), _Progress()
+        try:
+            state = learner.state_from_bytes(path.read_bytes())
+            progress = _Progress(**json.loads((self.out / PROGRESS).read_text()))
+        except (ValueError, OSError, TypeError) as err:
+            raise ConfigError(f"cannot resume from {path}: {err}; delete {path} and {self.out / PROGRESS} to "
+                              "restart the learner (collected episodes are kept)") from err
+        if int(state.step) != progress.gradient_steps:
+            raise ConfigError(f"{path} and {self.out / PROGRESS} disagree on the gradient steps; delete both to "
+                              "restart the learner (collected episodes are kept)")
+        return state, progress
+
+
+def _online_seed(seed: int, slot: int) -> int:
+    return 500_000_000 + seed * 1_000_003 + slot
+
+
+class _Recorder:
+    """Metrics as JSON lines and TensorBoard scalars."""
+
+    def __init__(self, file: Any, writer: SummaryWriter, start: float):
+        self.file, self.writer, self.start = file, writer, start
+
+    def wall_seconds(self) -> float:
+        return time.time() - self.start
+
+    def event(self, record: dict[str, Any]) -> None:
+        self.file.write(json.dumps({**record, "wall_seconds": self.wall_seconds()}) + "\n")
+        self.file.flush()
+
+    def train(self, step: int, used: int, metrics: dict[str, Any]) -> None:
+        scalars = {k: float(v) for k, v in metrics.items()}
+        self.event({"kind": "train", "gradient_steps": step, "episodes_used": used, **scalars})
+        for k, v in scalars.items():
+            self.writer.add_scalar(f"train/{k}", v, step)
+
+    def eval(self, step: int, used: int, online: int, result: EvalResult) -> None:
+        self.event({"kind": "eval", "gradient_steps": step, "episodes_used": used, "online_episodes": online,
+                    **result.as_dict()})
+        self.writer.add_scalar("eval/success_vs_gradient_steps", result.success, step)
+        self.writer.add_scalar("eval/success_vs_episodes", result.success, used)
+        self.writer.flush()
+
+
+def train(config: RunConfig, out: str | Path, env: gym.Env | None = None, teacher: Teacher | None = None,
+          eval_env: gym.Env | None = None, show_progress: bool = True) -> dict[str, Any]:
+    """Run (or resume) one budgeted training run and return its result (see module docstring).
+
+    ``env`` and ``teacher`` replace the task's own: any ``gymnasium.Env`` with dict
+    observations and robotime's action layout, and any callable from batched
+    observations to ``robotime.distributions.ActionDistribution``.
+    """
+    return Run(config, out, env=env, teacher=teacher, eval_env=eval_env, show_progress=show_progress).run()

@@ -1,0 +1,79 @@
+"""The command line: teacher-eval JSON, collect (with resume and a kill), export, render."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from robotime.cli import main
+from robotime.data.episodes import EpisodeStore
+
+
+def test_teacher_eval_writes_the_documented_json(tmp_path, capsys):
+    out = tmp_path / "t.json"
+    assert main(["teacher-eval", "--teacher", "mastery", "--triplet", "4", "--episodes", "4", "--json", str(out),
+                 "--quiet"]) == 0
+    data = json.loads(out.read_text())
+    assert data["task"] == "ministack" and data["teacher"] == "mastery" and data["episodes"] == 4
+    entry = data["per_triplet"]["4"]
+    assert 0.0 <= entry["ci95"][0] <= entry["success"] <= entry["ci95"][1] <= 1.0
+    assert "triplet 4: success" in capsys.readouterr().out
+
+
+def test_bad_arguments_are_reported_not_raised(capsys):
+    assert main(["teacher-eval", "--teacher", "expert", "--triplet", "1", "--episodes", "1", "--quiet"]) == 2
+    assert "unknown teacher 'expert'" in capsys.readouterr().err
+
+
+def test_collect_resumes_to_the_requested_count_and_exports(tmp_path):
+    store_dir = tmp_path / "d"
+    args = ["collect", "--triplet", "5", "--teacher", "generalization", "--out", str(store_dir), "--quiet"]
+    assert main(args + ["--episodes", "2"]) == 0
+    first = EpisodeStore(store_dir).load(0)[0]
+    assert main(args + ["--episodes", "3"]) == 0
+    store = EpisodeStore(store_dir)
+    assert len(store) == 3
+    np.testing.assert_array_equal(store.load(0)[0]["actions"], first["actions"])  # kept, not recollected
+    with np.testing.assert_raises(SystemExit):
+        main(["collect"])
+    assert main(["collect", "--triplet", "4", "--teacher", "generalization", "--out", str(store_dir),
+                 "--episodes", "4", "--quiet"]) == 2  # another triplet in the same store is refused
+    assert main(["export-minari", str(store_dir), "--out", "robotime/test-v0", "--root", str(tmp_path / "m")]) == 0
+    import minari
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "m")
+    try:
+        assert minari.load_dataset("robotime/test-v0").total_episodes == 3
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+
+
+def test_a_killed_collection_loses_no_completed_episode(tmp_path):
+    store_dir = tmp_path / "d"
+    cmd = [sys.executable, "-m", "robotime.cli", "collect", "--triplet", "1", "--teacher", "mastery",
+           "--episodes", "500", "--out", str(store_dir), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while len(list(store_dir.glob("episode_*.npz"))) < 4 and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    files = sorted(store_dir.glob("episode_*.npz"))
+    store = EpisodeStore(store_dir)
+    assert len(store) == len(files) >= 4
+    for ep, meta in store.episodes():
+        assert ep["actions"].shape == (100, 5) and meta["policy"] == "teacher"
+    target = len(store) + 2
+    assert main(["collect", "--triplet", "1", "--teacher", "mastery", "--episodes", str(target),
+                 "--out", str(store_dir), "--quiet"]) == 0
+    assert len(EpisodeStore(store_dir)) == target
+
+
+def test_render_saves_both_cameras(tmp_path):
+    out = tmp_path / "frames.png"
+    assert main(["render", "--triplet", "1", "--size", "64", "--out", str(out)]) == 0
+    assert out.stat().st_size > 5_000
