@@ -85,9 +85,67 @@ def _export_minari(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_run_config_args(p: argparse.ArgumentParser) -> None:
+    """One option per RunConfig field (``--offline-fraction`` for ``offline_fraction``)."""
+    import dataclasses
+
+    from robotime.config import RunConfig
+
+    for f in dataclasses.fields(RunConfig):
+        flag = "--" + f.name.replace("_", "-")
+        if f.name == "hidden":
+            p.add_argument(flag, type=lambda v: tuple(int(x) for x in v.split(",")), help="layer sizes, e.g. 256,256")
+        elif f.name == "beta":
+            p.add_argument(flag, type=float, help="teacher share of the prior mixture (default: the method's)")
+        else:
+            p.add_argument(flag, type=type(f.default), help=f"default {f.default}")
+
+
+def _run_config(args: argparse.Namespace):
+    import dataclasses
+
+    from robotime.config import RunConfig
+
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(RunConfig) if getattr(args, f.name) is not None}
+    return RunConfig(**given)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from robotime.run.loop import train
+
+    config = _run_config(args)
+    result = train(config, args.out, show_progress=not args.quiet)
+    lo, hi = result["success_ci95"]
+    print(f"{result['method']}: success {100 * result['final_success']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f}) "
+          f"vs teacher {100 * result['teacher_success']:.1f} %; {result['episodes_used']} episodes "
+          f"({result['offline_episodes']} teacher, {result['online_episodes']} student), "
+          f"{result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s; results in {args.out}")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from robotime.study.demo import run_demo
+
+    run_demo(args.out, budget=args.budget, seed=args.seed, show_progress=not args.quiet)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="robotime", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("train", help="one budgeted training run (resumes from --out)")
+    _add_run_config_args(p)
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("demo", help="teacher, BC, CRR and R-CRR on ministack triplet 2: a table and a plot")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--budget", type=int, default=200)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_demo)
 
     p = sub.add_parser("teacher-eval", help="success rate of a teacher per triplet, with 95 %% CIs")
     _add_task_args(p, triplet_all=True)
@@ -126,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError) as err:  # ConfigError and StoreError are ValueErrors
         print(f"robotime {args.command}: error: {err}", file=sys.stderr)
         return 2
 

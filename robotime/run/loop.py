@@ -5,6 +5,7 @@ leaves in ``out``:
 
     config.json        the RunConfig
     online/            every student episode (an episode store), saved as it completes
+    normalizer.json    observation statistics (from the teacher data, or the first student episode)
     checkpoint.msgpack learner state at the last checkpoint, with progress.json
     metrics.jsonl      one JSON line per evaluation and per training report
     tb/                the same metrics for TensorBoard
@@ -35,6 +36,7 @@ from robotime.agents.methods import Method
 from robotime.agents.networks import NetworkConfig
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore, episode_success
+from robotime.data.normalization import ObsNormalizer
 from robotime.data.replay import MixedSampler, Replay
 from robotime.distributions import ActionDistribution
 from robotime.progress import progress_bar
@@ -90,6 +92,7 @@ class Run:
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
         self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
         self.keys = student_keys(self.env.observation_space, config.obs_mode)
+        self.normalizer: ObsNormalizer | None = None
         self._check_directory()
 
     # -- set-up ----------------------------------------------------------------------
@@ -122,11 +125,25 @@ class Run:
         return Learner(self.method, dict(self.env.observation_space.spaces), cfg, obs_keys=self.keys)
 
     # -- pieces ----------------------------------------------------------------------
+    def _student_obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """What the student networks see: its keys, vector ones normalised."""
+        if self.normalizer is None:  # only before the first episode of a run without teacher data
+            return {k: obs[k] for k in self.keys}
+        return self.normalizer(obs, self.keys)
+
+    def _fit_normalizer(self, episodes: list[dict]) -> None:
+        path = self.out / "normalizer.json"
+        if path.exists():
+            self.normalizer = ObsNormalizer.load(path)
+        elif episodes:
+            self.normalizer = ObsNormalizer.from_episodes(episodes, self.keys)
+            self.normalizer.save(path)
+
     def _student_actor(self, learner: Learner, state: LearnerState, key: jax.Array):
         counter = iter(range(1 << 30))
 
         def act(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:
-            student_obs = {k: obs[k][None] for k in self.keys}
+            student_obs = self._student_obs(batch_obs(obs))
             action, params = learner.act(state.actor_params, student_obs, jax.random.fold_in(key, next(counter)))
             return np.asarray(action[0]), ActionDistribution.from_params(jax.device_get(params))
 
@@ -134,7 +151,7 @@ class Run:
 
     def _evaluate(self, learner: Learner, state: LearnerState, episodes: int, label: str) -> EvalResult:
         def policy(obs: dict[str, np.ndarray]) -> np.ndarray:
-            return np.asarray(learner.mode_action(state.actor_params, {k: obs[k][None] for k in self.keys})[0])
+            return np.asarray(learner.mode_action(state.actor_params, self._student_obs(batch_obs(obs)))[0])
 
         return evaluate(self.eval_env, policy, episodes, seed=self.config.seed, description=label,
                         show_progress=self.show_progress)
@@ -181,6 +198,7 @@ class Run:
         for ep in online_eps:
             online.add_episode(ep)
 
+        self._fit_normalizer(offline_eps or online_eps[:1])
         learner = self._learner()
         state, progress = self._restore(learner)
         offline_phase = c.offline_updates if (m.schedule is not None or m.offline_only) else 0
@@ -196,8 +214,7 @@ class Run:
             while progress.gradient_steps < target_steps:
                 rng = np.random.default_rng([c.seed, progress.gradient_steps])
                 batch = sampler.sample(rng, c.batch_size, c.n_step, c.discount, step=progress.gradient_steps)
-                batch = {**batch, "obs": {k: batch["obs"][k] for k in self.keys},
-                         "next_obs": {k: batch["next_obs"][k] for k in self.keys}}
+                batch = {**batch, "obs": self._student_obs(batch["obs"]), "next_obs": self._student_obs(batch["next_obs"])}
                 state, metrics = learner.update(state, batch, jax.random.PRNGKey(c.seed * 7919 + progress.gradient_steps))
                 progress.gradient_steps += 1
                 if progress.gradient_steps % 200 == 0:
@@ -244,6 +261,8 @@ class Run:
                                     slot=slot)
                 online_eps.append(ep)
                 online.add_episode(ep)
+                if self.normalizer is None:
+                    self._fit_normalizer(online_eps)
                 progress.online_env_steps += len(ep["actions"])
                 train_until(updates_due(progress.online_env_steps, c.updates_per_step, offline_phase), task, bar)
                 bar.update(task, completed=len(online_eps), description=describe())

@@ -9,10 +9,15 @@ be queried at any state a student visits.
 Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can fix:
   yaw_bias         a constant error (rad) of the grasp yaw (hurts elongated objects)
   yaw_error        amplitude (rad) of a state-dependent error in the grasp yaw
-  placement_error  amplitude (m) of a state-dependent offset of the place target
+  placement_error  size (m) of a constant offset of the place target (world frame)
   release_gap      height (m) above blue's top at which red is let go
-The state-dependent errors are smooth pseudo-random functions of the distractor's pose:
-fixed within an episode, different across episodes, and a function of the observation.
+  release_error    amplitude (m) of a state-dependent extra release height (0 to this)
+  slowness         state-dependent slow-down of all motion (0: none; 0.5: up to half speed),
+                   which can run the episode out of time
+The state-dependent errors are smooth functions of the distractor's position: fixed
+within an episode, different across episodes, a function of the observation, and
+smooth enough that a student imitating the teacher inherits them (as a student of a
+real suboptimal policy would) instead of averaging them away.
 """
 
 from __future__ import annotations
@@ -35,14 +40,18 @@ class TeacherKnobs:
     yaw_error: float
     placement_error: float
     release_gap: float
+    release_error: float
+    slowness: float
     arm_std: float
 
 
 TEACHERS = {
-    "mastery": TeacherKnobs(yaw_bias=0.7, yaw_error=0.4, placement_error=0.013,
-                            release_gap=0.006, arm_std=0.2),
-    "generalization": TeacherKnobs(yaw_bias=1.2, yaw_error=0.3, placement_error=0.02,
-                                   release_gap=0.033, arm_std=0.25),
+    "mastery": TeacherKnobs(yaw_bias=0.62, yaw_error=0.4, placement_error=0.011,
+                            release_gap=0.006, release_error=0.03, slowness=0.85,
+                            arm_std=0.2),
+    "generalization": TeacherKnobs(yaw_bias=0.97, yaw_error=0.3, placement_error=0.02,
+                                   release_gap=0.036, release_error=0.0, slowness=0.0,
+                                   arm_std=0.25),
 }
 
 
@@ -51,15 +60,25 @@ def _wrap_half_pi(angle: np.ndarray | float) -> float:
     return float((angle + np.pi / 2) % np.pi - np.pi / 2)
 
 
+def _reachable_yaw(target: float, yaw: float) -> float:
+    """Of the grasp-equivalent yaws target + k·pi inside the wrist's range [-pi/2, pi/2],
+    the one nearest the current yaw: the wrist never turns into its joint limit."""
+    candidates = [t for t in (target - np.pi, target, target + np.pi) if abs(t) <= np.pi / 2]
+    return min(candidates, key=lambda t: abs(t - yaw))
+
+
 def _yaw_of(quat: np.ndarray) -> float:
     w, x, y, z = quat
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
+PLACEMENT_DIRECTION = np.array([np.cos(0.6), np.sin(0.6)])
+
+
 def _field(pose: np.ndarray, phase: float) -> np.ndarray:
-    """A smooth pseudo-random 2-vector in [-1, 1]^2 of a pose (the distractor's)."""
+    """A smooth 2-vector in [-1, 1]^2 of a position (the distractor's), varying over the tray."""
     x, y = pose[0], pose[1]
-    return np.array([np.sin(53.0 * x + 31.0 * y + phase), np.cos(29.0 * x - 47.0 * y + 2 * phase)])
+    return np.array([np.sin(17.0 * x + 11.0 * y + phase), np.cos(13.0 * x - 16.0 * y + 2 * phase)])
 
 
 class ScriptedTeacher:
@@ -101,27 +120,30 @@ class ScriptedTeacher:
         rested = (np.linalg.norm(red[:2] - blue[:2]) < 0.03 and red_bottom > blue_top - 0.01
                   and red_bottom < blue_top + 0.01)
 
+        speed = 1.0 - k.slowness * (0.5 + 0.5 * _field(green, 4.1)[1])
+
         def move(target_xyz: np.ndarray, target_yaw: float = yaw) -> np.ndarray:
-            delta = np.append(target_xyz - pinch, _wrap_half_pi(target_yaw - yaw))
-            return np.clip(0.8 * delta / STEP_SCALE, -1.0, 1.0)
+            delta = np.append(target_xyz - pinch, _reachable_yaw(target_yaw, yaw) - yaw)
+            return np.clip(0.8 * delta / STEP_SCALE, -speed, speed)
 
         if rested and not holding:  # done: let go and back off upwards
             return move(np.array([pinch[0], pinch[1], blue_top + 2 * red_h + 0.08])), False
 
         if holding:
-            offset = k.placement_error * _field(green, 0.3)
+            offset = k.placement_error * PLACEMENT_DIRECTION
             xy_err = blue[:2] + offset - red[:2]
             target = pinch.copy()
             target[:2] += xy_err
             carry = blue_top + 0.03 + (pinch[2] - red_bottom)  # pinch height with red 3 cm above blue
-            release = blue_top + k.release_gap + (pinch[2] - red_bottom)
+            gap = k.release_gap + k.release_error * (0.5 + 0.5 * _field(green, 2.9)[0])
+            release = blue_top + gap + (pinch[2] - red_bottom)
             if np.linalg.norm(xy_err) > 0.008:
                 target[2] = max(carry, pinch[2]) if red_bottom < blue_top + 0.02 else carry
                 if red_bottom < blue_top + 0.015 and np.linalg.norm(xy_err) > 0.02:
                     target[:2] = pinch[:2]  # lift before carrying, so red does not plough
                 return move(target), True
             target[2] = release
-            return move(target), not (red_bottom <= blue_top + k.release_gap + 0.003)
+            return move(target), not (red_bottom <= blue_top + gap + 0.003)
 
         # Not holding red: approach and grasp it.
         if prev_close > 0.5 and gap < 0.008:  # closed on nothing: open and back off
@@ -130,7 +152,7 @@ class ScriptedTeacher:
         hover_z = red[2] + red_h + 0.03
         grasp_z = max(red_bottom, 0.0) + 0.006
         xy_dist = np.linalg.norm(pinch[:2] - red[:2])
-        yaw_ok = abs(_wrap_half_pi(grasp_yaw - yaw)) < 0.12
+        yaw_ok = abs(_reachable_yaw(grasp_yaw, yaw) - yaw) < 0.12
         if xy_dist > 0.01 or not yaw_ok:
             target = np.array([red[0], red[1], hover_z])
             if pinch[2] < red[2] + red_h + 0.01 and xy_dist > 0.02:

@@ -1,0 +1,1 @@
+"""Studies: many runs and the reports made from their stored results."""

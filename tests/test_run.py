@@ -1,0 +1,123 @@
+"""The budgeted run: config validation, budget accounting, results, resume after a kill."""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robotime.config import ConfigError, RunConfig
+from robotime.data.episodes import EpisodeStore
+from robotime.run.budget import updates_due
+from robotime.run.loop import train
+
+TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
+            offline_eval_every=5, checkpoint_every=1)
+RESULT_KEYS = {"method", "task", "triplet", "teacher", "budget", "offline_fraction", "seed", "final_success",
+               "success_ci95", "teacher_success", "episodes_used", "offline_episodes", "online_episodes",
+               "gradient_steps", "wall_seconds"}
+
+
+def tiny(tmp_path, **kw) -> RunConfig:
+    return RunConfig(**{**TINY, "dataset_cache": str(tmp_path / "datasets"), **kw})
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(method="bc", offline_fraction=0.5), "offline_fraction"),
+    (dict(method="dagger", offline_fraction=0.5), "offline_fraction"),
+    (dict(method="r-crr", offline_fraction=1.0), "offline_fraction"),
+    (dict(method="awac", offline_fraction=0.0), "offline_fraction"),
+    (dict(method="sac"), "method"),
+    (dict(triplet="9"), "triplet"),
+    (dict(budget=0), "budget"),
+    (dict(eta=0.0), "eta"),
+    (dict(beta=1.5), "beta"),
+    (dict(obs_mode="depth"), "obs_mode"),
+])
+def test_bad_configs_name_the_field(kwargs, field):
+    with pytest.raises(ConfigError, match=field):
+        RunConfig(**kwargs)
+
+
+def test_budget_split_and_updates_due():
+    c = RunConfig(budget=301, offline_fraction=0.5)
+    assert (c.n_offline, c.n_online) == (150, 151)  # round half to even, the rest online
+    assert updates_due(0, 0.2) == 0 and updates_due(5, 0.2) == 1 and updates_due(499, 0.2) == 99
+    assert updates_due(100, 1.0, offline_phase=50) == 150
+
+
+def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path):
+    config = tiny(tmp_path, method="r-crr", budget=4, offline_fraction=0.5, updates_per_step=0.05, eval_every=2)
+    result = train(config, tmp_path / "run", show_progress=False)
+    assert RESULT_KEYS <= set(result)
+    assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (4, 2, 2)
+    assert result["gradient_steps"] == updates_due(200, 0.05)
+    assert 0.0 <= result["success_ci95"][0] <= result["final_success"] <= result["success_ci95"][1] <= 1.0
+    assert len(EpisodeStore(tmp_path / "run" / "online")) == 2
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    evals = [r for r in records if r["kind"] == "eval"]
+    assert [e["episodes_used"] for e in evals] == [4]  # the end; budget reached before the next eval point
+    assert json.loads((tmp_path / "run" / "result.json").read_text()) == result
+    assert list((tmp_path / "run" / "tb").iterdir())
+    # the same config on the same directory returns the stored result without spending anything
+    assert train(config, tmp_path / "run", show_progress=False) == result
+
+
+def test_offline_methods_share_the_cached_dataset(tmp_path):
+    bc = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=10),
+               tmp_path / "bc", show_progress=False)
+    crr = train(tiny(tmp_path, method="crr", budget=2, offline_fraction=1.0, offline_updates=10),
+                tmp_path / "crr", show_progress=False)
+    assert bc["gradient_steps"] == crr["gradient_steps"] == 10
+    assert bc["online_episodes"] == 0 and bc["teacher_success"] == crr["teacher_success"]
+    stores = list((tmp_path / "datasets").glob("ministack-*"))
+    assert len(stores) == 1 and len(EpisodeStore(stores[0])) == 2
+
+
+def test_another_config_in_the_same_directory_is_refused(tmp_path):
+    train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "r",
+          show_progress=False)
+    with pytest.raises(ConfigError, match="another run"):
+        train(tiny(tmp_path, method="crr", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "r",
+              show_progress=False)
+
+
+def test_a_killed_run_resumes_with_the_budget_accounted_exactly(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "robotime.cli", "train", "--method", "dagger-mixed", "--budget", "10",
+           "--offline-fraction", "0.2", "--updates-per-step", "0.05", "--hidden", "32,32", "--batch-size", "16",
+           "--num-samples", "4", "--eval-episodes", "2", "--eval-episodes-during", "1", "--eval-every", "100",
+           "--checkpoint-every", "2", "--dataset-cache", str(tmp_path / "datasets"), "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while len(list((out / "online").glob("episode_*.npz"))) < 3 and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = {p.name: p.read_bytes() for p in (out / "online").glob("episode_*.npz")}
+    assert len(before) >= 3 and not (out / "result.json").exists()
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    result = json.loads((out / "result.json").read_text())
+    assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (10, 2, 8)
+    store = EpisodeStore(out / "online")
+    assert len(store) == 8
+    seeds = [meta["seed"] for _, meta in store.episodes()]
+    assert len(set(seeds)) == 8  # no episode collected twice
+    for name, data in before.items():  # episodes collected before the kill are kept as they were
+        assert (out / "online" / name).read_bytes() == data
+    assert result["gradient_steps"] == updates_due(800, 0.05)
+
+
+def test_the_readme_python_example_runs(tmp_path, monkeypatch):
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    code = re.search(r"```python\n(.*?)```", readme, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {})
+    result = json.loads((tmp_path / "runs" / "api-example" / "result.json").read_text())
+    assert result["episodes_used"] == 4
