@@ -10,7 +10,7 @@ with Z' from the target critic, projected onto the support (Bellemare et al. 201
 ``rlax.categorical_l2_project``), and the loss is the cross-entropy of the online
 critic's logits to the projected target.
 
-Next action: ``num_samples`` actions are drawn from the current policy at s_{t+m}
+Next action: ``num_next_action_samples`` actions are drawn from the current policy at s_{t+m}
 and the target distribution is the mixture (mean of probabilities) of the target
 critic's distributions at those actions: a Monte Carlo estimate of
 E_{a' ~ pi}[Z'(s', a')], i.e. the return distribution of the current policy, with
@@ -36,6 +36,12 @@ Array = jax.Array
 
 @dataclass(frozen=True)
 class CriticConfig:
+    """Critic learning: next-action samples M and the target-network update rule.
+
+    Defaults: M = 4; Polyak averaging with tau = 0.005 (a ~200-step time constant);
+    ``period`` applies when ``target_update == "periodic"``.
+    """
+
     num_next_action_samples: int = 4
     target_update: Literal["polyak", "periodic"] = "polyak"
     tau: float = 0.005
@@ -52,13 +58,9 @@ class CriticConfig:
             raise ValueError(f"period must be >= 1; got {self.period}")
 
 
-def mixture_logits(logits: Array) -> Array:
-    """Logits of the equal-weight mixture of categoricals: ``(..., M, A) -> (..., A)``.
-
-    log mean_m softmax(logits_m), computed with logsumexp.
-    """
-    m = logits.shape[-2]
-    return jax.nn.logsumexp(jax.nn.log_softmax(logits, axis=-1), axis=-2) - jnp.log(m)
+def mixture_probs(logits: Array) -> Array:
+    """Probabilities of the equal-weight mixture of categoricals: ``(..., M, A) -> (..., A)``."""
+    return jnp.mean(jax.nn.softmax(logits, axis=-1), axis=-2)
 
 
 def n_step_target(atoms: Array, returns: Array, bootstrap_discount: Array, next_probs: Array) -> Array:
@@ -73,14 +75,14 @@ def n_step_target(atoms: Array, returns: Array, bootstrap_discount: Array, next_
 
 
 def categorical_td_loss(
-    atoms: Array, q_logits: Array, returns: Array, bootstrap_discount: Array, next_logits: Array
+    atoms: Array, q_logits: Array, returns: Array, bootstrap_discount: Array, next_probs: Array
 ) -> Array:
     """Per-transition n-step categorical TD loss (cross-entropy to the projected target).
 
-    ``q_logits (B, A)`` of the online critic at (s_t, a_t); ``next_logits (B, A)`` of
-    the target distribution at s_{t+m} (e.g. ``mixture_logits`` over next actions).
+    ``q_logits (B, A)`` of the online critic at (s_t, a_t); ``next_probs (B, A)``, the
+    target distribution at s_{t+m} (``mixture_probs`` of the target critic over next actions).
     """
-    target = n_step_target(atoms, returns, bootstrap_discount, jax.nn.softmax(next_logits, axis=-1))
+    target = n_step_target(atoms, returns, bootstrap_discount, next_probs)
     return optax.softmax_cross_entropy(q_logits, jax.lax.stop_gradient(target))
 
 

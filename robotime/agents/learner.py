@@ -105,8 +105,19 @@ def _check_obs(obs: Mapping[str, Any], spec: ObsSpec, name: str) -> None:
 class Learner:
     """Networks, optimisers and the jit-compiled update of one method.
 
-    ``obs_spec``: key -> (shape, dtype) per step (see ``networks.make_obs_spec``);
-    ``obs_keys`` selects the keys the student sees (e.g. ``networks.VISION_KEYS``).
+    ``method``: a ``Method`` row or its name in ``METHODS``. ``obs_spec``: key ->
+    (shape, dtype) per step (see ``networks.make_obs_spec``); ``obs_keys`` selects the
+    keys the student sees (e.g. ``networks.STATE_KEYS`` or ``VISION_KEYS``), other keys
+    of observations and batches are ignored.
+
+    - ``init(rng) -> LearnerState``
+    - ``update(state, batch, rng) -> (state, metrics)`` (jit): one gradient step.
+    - ``act(state.actor_params, obs, rng) -> (actions (B, 5), dist params)`` (jit):
+      sampled actions and the distribution to store as the step's behaviour.
+    - ``mode_action(state.actor_params, obs) -> (B, 5)`` (jit): evaluation action.
+    - ``state_to_bytes(state)`` / ``state_from_bytes(data)``: checkpoints.
+
+    Observations are batched dicts (leading axis B); images uint8.
     """
 
     def __init__(
@@ -135,7 +146,7 @@ class Learner:
         critic_params = target = critic_opt_state = None
         if self.method.needs_critic:
             critic_params = self.critic.init(critic_key, obs, jnp.zeros((1, 1, distributions.ACTION_DIMS)))
-            target = critic_params
+            target = jax.tree.map(jnp.copy, critic_params)
             critic_opt_state = self._critic_opt.init(critic_params)
         return LearnerState(
             step=jnp.zeros((), jnp.int32),
@@ -177,6 +188,12 @@ class Learner:
                 raise ValueError(f"batch[{k!r}] must hold {distributions.PARAM_KEYS}; got {sorted(batch[k])}")
 
     def _update(self, state: LearnerState, batch: Mapping[str, Any], rng: Array) -> tuple[LearnerState, dict[str, Array]]:
+        """One gradient step on ``batch`` (replay format; entries: ``method.batch_keys`` and ``obs``).
+
+        Metrics (scalars): actor_loss, weight_max, weight_ess (mean per-state effective
+        sample size of the weights / N), policy_std, temperature, actor_grad_norm and,
+        with a critic, critic_loss, q_mean (expected Q of the batch actions), critic_grad_norm.
+        """
         self._check_batch(batch)
         method, cfg = self.method, self.config
         n = cfg.num_action_samples
@@ -203,7 +220,7 @@ class Learner:
                         q_logits[:, 0],
                         batch["returns"],
                         batch["bootstrap_discount"],
-                        critic_lib.mixture_logits(next_logits),
+                        critic_lib.mixture_probs(next_logits),
                     )
                 )
                 scored = prior_actions
@@ -232,7 +249,7 @@ class Learner:
             actor_params=optax.apply_updates(state.actor_params, updates),
             actor_opt_state=actor_opt_state,
         )
-        metrics |= {"temperature": jnp.asarray(eta, jnp.float32), "actor_grad_norm": optax.global_norm(actor_grads)}
+        metrics |= {"temperature": jnp.asarray(eta, jnp.float32), "actor_grad_norm": optax.tree.norm(actor_grads)}
         if method.needs_critic:
             updates, critic_opt_state = self._critic_opt.update(critic_grads, state.critic_opt_state, state.critic_params)
             critic_params = optax.apply_updates(state.critic_params, updates)
@@ -241,7 +258,7 @@ class Learner:
                 target_critic_params=critic_lib.update_target(critic_params, state.target_critic_params, step, cfg.critic),
                 critic_opt_state=critic_opt_state,
             )
-            metrics["critic_grad_norm"] = optax.global_norm(critic_grads)
+            metrics["critic_grad_norm"] = optax.tree.norm(critic_grads)
         return new_state, metrics
 
     # ---------------------------------------------------------------- checkpoints
@@ -259,7 +276,10 @@ class Learner:
 
     def state_from_bytes(self, data: bytes) -> LearnerState:
         """Restore a state written by ``state_to_bytes`` of a learner with the same method, spec and sizes."""
-        payload = flax.serialization.msgpack_restore(data)
+        try:
+            payload = flax.serialization.msgpack_restore(data)
+        except Exception as err:  # msgpack raises several unrelated types on bad input
+            raise ValueError("not a robotime learner checkpoint (unreadable msgpack)") from err
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
             raise ValueError("not a robotime learner checkpoint (or an unsupported format)")
         if payload["learner"] != self._identity():

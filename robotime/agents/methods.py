@@ -38,9 +38,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robotime.agents.networks import sample_actions
+from robotime.agents.networks import actions_from_noise, sample_actions, signed_uniform
 from robotime.agents.objective import WEIGHT_RULES, WeightRule
-from robotime.distributions import PARAM_KEYS
+from robotime.distributions import ACTION_DIMS, PARAM_KEYS
 
 Array = jax.Array
 DataSource = Literal["D", "B", "D+B", "scheduled"]
@@ -175,18 +175,18 @@ def sample_prior(
 
     ``current``: the current policy's (gradient-stopped) distribution at the batch states.
     A mixture picks the component of each sample by a Bernoulli(beta) draw and samples
-    from the chosen component's parameters.
+    from the chosen component's parameters (one noise array serves both draws).
     """
     if method.prior == "behaviour_actions":
         return batch["actions"][:, None, :]
     base = {"behaviour": batch.get("behaviour"), "teacher": batch.get("teacher"), "current": current}[method.prior]
-    sample_key, choice_key = jax.random.split(rng)
     if method.beta == 0.0:
-        return sample_actions(base, sample_key, num_samples)
+        return sample_actions(base, rng, num_samples)
     teacher = batch["teacher"]
-    from_teacher = jax.random.bernoulli(choice_key, method.beta, base["mean"].shape[:-1] + (num_samples,))
+    noise = signed_uniform(rng, base["mean"].shape[:-1] + (num_samples, ACTION_DIMS + 1))
+    from_teacher = 0.5 * (noise[..., ACTION_DIMS] + 1.0) < method.beta
     mixed = {k: jnp.where(from_teacher[..., None], teacher[k][:, None], base[k][:, None]) for k in PARAM_KEYS}
-    return sample_actions(mixed, sample_key, 1)[..., 0, :]
+    return actions_from_noise(mixed, noise[..., :ACTION_DIMS])
 
 
 AWAC = AwacSchedule()

@@ -20,7 +20,8 @@ Critic head: logits over a categorical support of ``num_atoms`` atoms in
 [v_min, v_max]. The state is encoded once, ``(B, F)``, and the head is evaluated on
 ``K`` actions per state, ``(B, K, 5) -> (B, K, num_atoms)``. Its first layer is a dense
 layer on ``concat(features, action)`` written as ``W_s f + W_a a`` so that the state
-part is computed once per state, not once per action.
+part is computed once per state, not once per action; head layers use relu (cheaper
+than elu on the B x K rows, where most of the update's time goes).
 
 Default support: rewards are sparse 0/1 and gamma = 0.99, so any discounted return,
 including ones bootstrapped across a time-limit truncation, lies in
@@ -28,9 +29,11 @@ including ones bootstrapped across a time-limit truncation, lies in
 episode the return is at most (1 - gamma^100) / (1 - gamma) = 63.4, but a critic that
 bootstraps through truncations estimates the infinite-horizon value.) Values outside
 the support would be clipped by the projection and bias the critic, so the default
-covers the whole range; 51 atoms (spacing 2) suffice because the projection is
+covers the whole range. 48 atoms (spacing 2.1) suffice because the projection is
 linear and preserves the mean of any target inside the support, and the learner
-only uses expected values.
+only uses expected values; 48 rather than the customary 51 because the critic head
+runs on B x (1 + N + M) actions per update and XLA:CPU's matmuls are markedly
+faster (here ~1.5x on that layer) when the width is a multiple of 16.
 """
 
 from __future__ import annotations
@@ -72,7 +75,8 @@ def make_obs_spec(spec: Mapping[str, Any], keys: Sequence[str] | None = None) ->
     """Normalise an observation spec into the networks' frozen form.
 
     ``spec`` maps key -> ``(shape, dtype)`` or anything with ``.shape`` and ``.dtype``
-    (a per-step numpy array, a gymnasium ``Box``, a ``jax.ShapeDtypeStruct``).
+    (a per-step numpy array, a gymnasium ``Box``, a ``jax.ShapeDtypeStruct``); for a
+    gymnasium ``Dict`` space pass ``space.spaces``.
     ``keys`` selects the subset the student uses (default: all keys of ``spec``).
     Vector keys must be rank 1 floats; image keys rank 3 (H, W, C) uint8.
     """
@@ -108,15 +112,24 @@ def dummy_obs(spec: ObsSpec, batch: int = 1) -> dict[str, Array]:
 
 @dataclass(frozen=True)
 class NetworkConfig:
+    """Sizes of actor and critic (each has its own encoder with these sizes).
+
+    ``hidden_sizes``: the layer-norm MLP fusing the observation; ``critic_head_sizes``:
+    the action-dependent critic layers; ``camera_channels``: stride-2 3x3 convs per
+    camera (64x64 -> 4x4 with four), then a dense layer of ``camera_features``;
+    ``min_std`` / ``init_std``: floor and initial value of the arm std;
+    ``v_min``, ``v_max``, ``num_atoms``: the critic's categorical support.
+    """
+
     hidden_sizes: tuple[int, ...] = (256, 256)
     critic_head_sizes: tuple[int, ...] = (256,)
-    camera_channels: tuple[int, ...] = (32, 32, 32, 32)
+    camera_channels: tuple[int, ...] = (16, 32, 32, 32)
     camera_features: int = 64
     min_std: float = 1e-2
     init_std: float = 0.5
     v_min: float = 0.0
     v_max: float = 100.0
-    num_atoms: int = 51
+    num_atoms: int = 48
 
     def __post_init__(self) -> None:
         if not self.hidden_sizes or not self.critic_head_sizes:
@@ -186,10 +199,11 @@ class Actor(nn.Module):
     def __call__(self, obs: Mapping[str, Array]) -> DistParams:
         h = ObservationEncoder(self.spec, self.config)(obs)
         small = nn.initializers.variance_scaling(1e-4, "fan_in", "uniform")
-        mean = jnp.tanh(nn.Dense(ARM_DIMS, kernel_init=small, name="mean")(h))
+        out = nn.Dense(2 * ARM_DIMS + GRIPPER_CLASSES, kernel_init=small, name="dist")(h)
+        mean = jnp.tanh(out[..., :ARM_DIMS])
         offset = float(np.log(np.expm1(self.config.init_std - self.config.min_std)))  # softplus^-1
-        std = self.config.min_std + nn.softplus(nn.Dense(ARM_DIMS, kernel_init=small, name="std")(h) + offset)
-        logits = nn.Dense(GRIPPER_CLASSES, kernel_init=small, name="gripper_logits")(h)
+        std = self.config.min_std + nn.softplus(out[..., ARM_DIMS : 2 * ARM_DIMS] + offset)
+        logits = out[..., 2 * ARM_DIMS :]
         return {"mean": mean, "std": std, "gripper_logits": logits}
 
 
@@ -211,9 +225,9 @@ class Critic(nn.Module):
         return self.encoder(obs)
 
     def head(self, features: Array, actions: Array) -> Array:
-        x = nn.elu(self.state_in(features)[:, None, :] + self.action_in(actions))
+        x = nn.relu(self.state_in(features)[:, None, :] + self.action_in(actions))
         for layer in self.hidden:
-            x = nn.elu(layer(x))
+            x = nn.relu(layer(x))
         return self.out(x)
 
     def __call__(self, obs: Mapping[str, Array], actions: Array) -> Array:
@@ -225,15 +239,28 @@ def expected_q(logits: Array, atoms: Array) -> Array:
     return jnp.sum(jax.nn.softmax(logits, axis=-1) * atoms, axis=-1)
 
 
-def sample_actions(dist: Mapping[str, Array], rng: Array, num_samples: int) -> Array:
-    """Draw ``num_samples`` actions per distribution: params ``(..., .)`` -> ``(..., N, 5)``.
+def signed_uniform(rng: Array, shape: tuple[int, ...]) -> Array:
+    """Uniform noise on the open interval (-1, 1), the variate ``jax.random.normal`` maps through erfinv."""
+    return jax.random.uniform(rng, shape, jnp.float32, minval=np.nextafter(np.float32(-1), np.float32(0)), maxval=1.0)
 
-    Same law as ``ActionDistribution.sample``: Gaussian arm clipped to [-1, 1] and a
-    categorical gripper class stored as a float.
+
+def actions_from_noise(dist: Mapping[str, Array], noise: Array) -> Array:
+    """Actions from distribution params ``(..., .)`` and ``signed_uniform`` noise ``(..., 5)``.
+
+    Same law as ``ActionDistribution.sample``: arm = clip(mean + std * sqrt(2) erfinv(u), -1, 1)
+    (a clipped Gaussian), gripper class 1 (close) when (u + 1) / 2 < softmax(logits)[1].
+    One noise array per draw keeps the update to one random-number kernel per sampler.
     """
-    mean, std = dist["mean"][..., None, :], dist["std"][..., None, :]
-    shape = dist["mean"].shape[:-1] + (num_samples,)
-    arm_key, grip_key = jax.random.split(rng)
-    arm = jnp.clip(mean + std * jax.random.normal(arm_key, shape + (ARM_DIMS,), mean.dtype), -1.0, 1.0)
-    grip = jax.random.categorical(grip_key, dist["gripper_logits"][..., None, :], shape=shape)
-    return jnp.concatenate([arm, grip[..., None].astype(arm.dtype)], axis=-1)
+    eps = np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(noise[..., :ARM_DIMS])
+    arm = jnp.clip(dist["mean"] + dist["std"] * eps, -1.0, 1.0)
+    logits = dist["gripper_logits"]
+    p_close = jax.nn.sigmoid(logits[..., 1] - logits[..., 0])
+    grip = (0.5 * (noise[..., ARM_DIMS] + 1.0) < p_close).astype(arm.dtype)
+    return jnp.concatenate([arm, grip[..., None]], axis=-1)
+
+
+def sample_actions(dist: Mapping[str, Array], rng: Array, num_samples: int) -> Array:
+    """Draw ``num_samples`` actions per distribution: params ``(..., .)`` -> ``(..., N, 5)``."""
+    per_sample = {k: v[..., None, :] for k, v in dist.items()}
+    noise = signed_uniform(rng, dist["mean"].shape[:-1] + (num_samples, ARM_DIMS + 1))
+    return actions_from_noise(per_sample, noise)
