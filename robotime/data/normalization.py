@@ -3,7 +3,8 @@
 Positions in a tray span centimetres, so a policy's decisions hinge on millimetre
 differences of raw inputs; z-scoring each vector dimension with statistics of the
 first data a run has (the teacher dataset, or else the first student episode) makes
-them visible to the networks. Images pass through unchanged (the encoder scales them).
+them visible to the networks. Normalised values are clipped: a dimension that barely
+moved in the teacher's data (an object's tilt) may move a lot in a student's. Images pass through unchanged (the encoder scales them).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-MIN_STD = 1e-3  # dimensions that never vary (e.g. fixed object sizes) stay finite
+MIN_STD = 1e-2  # dimensions that hardly vary in the first data (object sizes, tilt) stay tame
+CLIP = 5.0  # states unlike the first data (a knocked-over object) cannot blow the inputs up
 
 
 @dataclass(frozen=True)
@@ -33,9 +35,9 @@ class ObsNormalizer:
                    {k: np.maximum(v.std(0), MIN_STD).astype(np.float32) for k, v in stacked.items()})
 
     def __call__(self, obs: Mapping[str, np.ndarray], keys: Sequence[str]) -> dict[str, np.ndarray]:
-        """The observations of ``keys``, vector ones z-scored."""
-        return {k: ((obs[k] - self.mean[k]) / self.std[k]).astype(np.float32) if k in self.mean else obs[k]
-                for k in keys}
+        """The observations of ``keys``, vector ones z-scored and clipped to ±CLIP."""
+        return {k: np.clip((obs[k] - self.mean[k]) / self.std[k], -CLIP, CLIP).astype(np.float32)
+                if k in self.mean else obs[k] for k in keys}
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps({"mean": {k: v.tolist() for k, v in self.mean.items()},

@@ -110,11 +110,9 @@ class Run:
             _write_json(path, self.config.to_dict())
 
     def _dataset_dir(self) -> Path:
-        c = self.config
         if self.custom_env:
             return self.out / "offline"
-        name = f"{c.task}-{c.triplet}-{c.teacher}-{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-n{c.n_offline}-s{c.seed}"
-        return Path(c.dataset_cache) / name
+        return Path(self.config.dataset_cache) / dataset_name(self.config)
 
     def _learner(self) -> Learner:
         c = self.config
@@ -185,7 +183,8 @@ class Run:
         if c.n_offline:
             store = collect_into_store(EpisodeStore(self._dataset_dir(), spec), self.env, self.teacher,
                                        c.n_offline, c.seed, self.show_progress)
-            offline_eps = [ep for ep, _ in store.episodes()]
+            # The first n_offline slots: a store shared by concurrent runs may hold one more.
+            offline_eps = [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
         offline = Replay.from_episodes(offline_eps, offline=True) if offline_eps else Replay(2, offline=True)
         online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
         online_store.discard_partial()
@@ -316,6 +315,12 @@ class Run:
             raise ConfigError(f"{path} and {self.out / PROGRESS} disagree on the gradient steps; delete both to "
                               "restart the learner (collected episodes are kept)")
         return state, progress
+
+
+def dataset_name(c: RunConfig) -> str:
+    """The cache key of a run's teacher dataset: every run with the same task, triplet,
+    teacher, observations, size and seed trains on the same episodes (as in the paper)."""
+    return f"{c.task}-{c.triplet}-{c.teacher}-{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-n{c.n_offline}-s{c.seed}"
 
 
 def _online_seed(seed: int, slot: int) -> int:

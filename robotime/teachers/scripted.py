@@ -49,7 +49,7 @@ TEACHERS = {
     "mastery": TeacherKnobs(yaw_bias=0.62, yaw_error=0.4, placement_error=0.011,
                             release_gap=0.006, release_error=0.03, slowness=0.85,
                             arm_std=0.2),
-    "generalization": TeacherKnobs(yaw_bias=0.97, yaw_error=0.3, placement_error=0.02,
+    "generalization": TeacherKnobs(yaw_bias=0.94, yaw_error=0.3, placement_error=0.02,
                                    release_gap=0.036, release_error=0.0, slowness=0.0,
                                    arm_std=0.25),
 }
