@@ -4,7 +4,6 @@ import functools
 import pickle
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
