@@ -3,7 +3,9 @@
 The controller reads only the current observation (privileged object poses and sizes,
 proprioception including the previous gripper command) and decides its phase afresh
 every step: approach red, descend, close, lift, carry over blue, descend, release,
-retreat. A missed grasp or a dropped object sends it back to the approach, so it can
+retreat. Its arm command is a continuous function of the state (phases blend over a
+few millimetres instead of switching), as a neural teacher's would be: a student that
+imitates it then has no boundaries where opposite labels cancel to a standstill. A missed grasp or a dropped object sends it back to the approach, so it can
 be queried at any state a student visits.
 
 Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can fix:
@@ -58,6 +60,11 @@ TEACHERS = {
 def _wrap_half_pi(angle: np.ndarray | float) -> float:
     """Wrap to [-pi/2, pi/2): a parallel gripper is symmetric under a half turn."""
     return float((angle + np.pi / 2) % np.pi - np.pi / 2)
+
+
+def _ramp(x: float, zero_at: float, one_at: float) -> float:
+    """0 at ``zero_at``, 1 at ``one_at``, linear between: blends phases without jumps."""
+    return float(np.clip((x - zero_at) / (one_at - zero_at), 0.0, 1.0))
 
 
 def _reachable_yaw(target: float, yaw: float) -> float:
@@ -129,39 +136,33 @@ class ScriptedTeacher:
         if rested and not holding:  # done: let go and back off upwards
             return move(np.array([pinch[0], pinch[1], blue_top + 2 * red_h + 0.08])), False
 
-        if holding:
-            offset = k.placement_error * PLACEMENT_DIRECTION
-            xy_err = blue[:2] + offset - red[:2]
-            target = pinch.copy()
-            target[:2] += xy_err
+        if holding:  # carry red over blue, descend while aligned, let go at the release height
+            xy_err = blue[:2] + k.placement_error * PLACEMENT_DIRECTION - red[:2]
+            err = np.linalg.norm(xy_err)
+            release_gap = k.release_gap + k.release_error * (0.5 + 0.5 * _field(green, 2.9)[0])
             carry = blue_top + 0.03 + (pinch[2] - red_bottom)  # pinch height with red 3 cm above blue
-            gap = k.release_gap + k.release_error * (0.5 + 0.5 * _field(green, 2.9)[0])
-            release = blue_top + gap + (pinch[2] - red_bottom)
-            if np.linalg.norm(xy_err) > 0.008:
-                target[2] = max(carry, pinch[2]) if red_bottom < blue_top + 0.02 else carry
-                if red_bottom < blue_top + 0.015 and np.linalg.norm(xy_err) > 0.02:
-                    target[:2] = pinch[:2]  # lift before carrying, so red does not plough
-                return move(target), True
-            target[2] = release
-            return move(target), not (red_bottom <= blue_top + gap + 0.003)
+            release = blue_top + release_gap + (pinch[2] - red_bottom)
+            descend = _ramp(err, 0.012, 0.006)
+            low_and_far = _ramp(red_bottom, blue_top + 0.015, blue_top + 0.005) * _ramp(err, 0.01, 0.03)
+            target = np.append(pinch[:2] + (1.0 - low_and_far) * xy_err, carry + descend * (release - carry))
+            let_go = descend > 0.5 and red_bottom <= blue_top + release_gap + 0.003
+            return move(target), not let_go
 
         # Not holding red: approach and grasp it.
         if prev_close > 0.5 and gap < 0.008:  # closed on nothing: open and back off
             return move(pinch + [0.0, 0.0, 0.05]), False
         grasp_yaw = self._grasp_yaw(red, half[0], green)
-        hover_z = red[2] + red_h + 0.03
+        red_top = red[2] + red_h
         grasp_z = max(red_bottom, 0.0) + 0.006
         xy_dist = np.linalg.norm(pinch[:2] - red[:2])
-        yaw_ok = abs(_reachable_yaw(grasp_yaw, yaw) - yaw) < 0.12
-        if xy_dist > 0.01 or not yaw_ok:
-            target = np.array([red[0], red[1], hover_z])
-            if pinch[2] < red[2] + red_h + 0.01 and xy_dist > 0.02:
-                target[:2] = pinch[:2]  # rise before moving over
-            return move(target, grasp_yaw), False
-        at_depth = pinch[2] < grasp_z + 0.006
-        fully_open = gap > 1.8 * FINGER_MAX
-        close = at_depth and (fully_open or prev_close > 0.5)
-        return move(np.array([red[0], red[1], grasp_z]), grasp_yaw), close
+        yaw_err = abs(_reachable_yaw(grasp_yaw, yaw) - yaw)
+        misaligned = max(_ramp(xy_dist, 0.006, 0.014), _ramp(yaw_err, 0.08, 0.16))
+        low_and_far = _ramp(pinch[2], red_top + 0.015, red_top + 0.005) * _ramp(xy_dist, 0.015, 0.03)
+        target = np.append(pinch[:2] + (1.0 - low_and_far) * (red[:2] - pinch[:2]),
+                           grasp_z + misaligned * (red_top + 0.03 - grasp_z))
+        at_depth = pinch[2] < grasp_z + 0.006 and misaligned < 0.5
+        close = at_depth and (gap > 1.8 * FINGER_MAX or prev_close > 0.5)
+        return move(target, grasp_yaw), close
 
     def _grasp_yaw(self, red: np.ndarray, red_half: np.ndarray, green: np.ndarray) -> float:
         """Gripper yaw that closes the fingers across red's narrower horizontal side."""
