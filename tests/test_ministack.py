@@ -21,7 +21,7 @@ def test_registered_and_spaces_match_observations():
     env = gym.make("robotime/MiniStack-v0", triplet="2", obs_mode="both", image_size=32)
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
-    assert set(obs) == {"proprio", "objects", "object_sizes", "camera_left", "camera_right"}
+    assert set(obs) == {"proprio", "previous_action", "objects", "object_sizes", "camera_left", "camera_right"}
     assert obs["camera_left"].shape == (32, 32, 3) and obs["camera_left"].dtype == np.uint8
     assert obs["camera_left"].std() > 5  # an actual picture, not a blank frame
     assert {"success", "sparse_reward", "shaped_reward"} <= set(info)
@@ -29,7 +29,7 @@ def test_registered_and_spaces_match_observations():
 
 def test_vision_mode_hides_privileged_state_and_state_mode_renders_nothing():
     vision = MiniStackEnv(obs_mode="vision", image_size=24)
-    assert set(vision.reset(seed=1)[0]) == {"proprio", "camera_left", "camera_right"}
+    assert set(vision.reset(seed=1)[0]) == {"proprio", "previous_action", "camera_left", "camera_right"}
     state = MiniStackEnv(obs_mode="state")
     state.reset(seed=1)
     state.step(np.zeros(5, np.float32))

@@ -51,11 +51,16 @@ from robotime.teachers.registry import make_teacher
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
 
 
+STUDENT_EXCLUDED = ("previous_action",)
+
+
 def student_keys(space: gym.spaces.Dict, obs_mode: str) -> tuple[str, ...]:
     """The observation keys a student sees: every vector key (state), or the cameras
-    plus ``proprio`` (vision)."""
+    plus ``proprio`` (vision). ``previous_action`` is left out: a student imitating a
+    smooth teacher otherwise learns to repeat its last action (the copycat problem)
+    and freezes wherever it once paused."""
     images = [k for k, s in space.items() if len(s.shape) == 3]
-    vectors = [k for k, s in space.items() if len(s.shape) == 1]
+    vectors = [k for k, s in space.items() if len(s.shape) == 1 and k not in STUDENT_EXCLUDED]
     if obs_mode == "vision":
         if not images:
             raise ConfigError("obs_mode='vision' needs camera observations; the environment has none "

@@ -91,7 +91,7 @@ def _field(pose: np.ndarray, phase: float) -> np.ndarray:
 class ScriptedTeacher:
     """A ministack teacher: observations (batched dict) -> ``ActionDistribution``."""
 
-    needs_keys = ("proprio", "objects", "object_sizes")
+    needs_keys = ("proprio", "previous_action", "objects", "object_sizes")
 
     def __init__(self, name: str):
         if name not in TEACHERS:
@@ -105,7 +105,7 @@ class ScriptedTeacher:
                 f"the scripted teacher needs the privileged observations {missing}; "
                 "make the environment with obs_mode='state' or 'both'"
             )
-        proprio = np.atleast_2d(obs["proprio"])
+        proprio = np.concatenate([np.atleast_2d(obs["proprio"]), np.atleast_2d(obs["previous_action"])], axis=-1)
         objects = np.atleast_2d(obs["objects"])
         sizes = np.atleast_2d(obs["object_sizes"])
         rows = [self._act(p, o[:21].reshape(3, 7), s.reshape(3, 3)) for p, o, s in zip(proprio, objects, sizes)]

@@ -5,8 +5,8 @@ about z, each in [-1, 1] (scaled to ``MAX_VELOCITY``, integrated into a target t
 clipped to the workspace box), then the gripper command (< 0.5 open, >= 0.5 close).
 
 Observations (dict):
-  proprio      float32 (11): pinch position (3), yaw (1), finger gap (1), grasp flag (1),
-               previous action (5)
+  proprio      float32 (6): pinch position (3), yaw (1), finger gap (1), grasp flag (1)
+  previous_action float32 (5): the last action as executed (arm clipped, gripper 0/1)
   objects      float32 (30): red, green, blue poses, each position (3) + quaternion wxyz (4),
                then each object's position relative to the pinch point (3 x 3), as in RGB-stacking
   object_sizes float32 (9):  half extents of red, green, blue in their resting frames
@@ -39,7 +39,7 @@ EPISODE_STEPS = 100
 MAX_VELOCITY = np.array([0.15, 0.15, 0.15, 1.5])  # m/s, m/s, m/s, rad/s
 OBS_MODES = ("state", "vision", "both")
 SPAWN_HALF = 0.09  # objects and gripper start in [-SPAWN_HALF, SPAWN_HALF]^2
-PROPRIO_DIMS = 11
+PROPRIO_DIMS = 6
 OBJECT_DIMS = 30
 
 ObsMode = Literal["state", "vision", "both"]
@@ -80,7 +80,8 @@ class MiniStackEnv(gym.Env):
             np.array([-1, -1, -1, -1, 0], np.float32), np.ones(5, np.float32), dtype=np.float32
         )
         spaces: dict[str, gym.Space] = {
-            "proprio": gym.spaces.Box(-np.inf, np.inf, (PROPRIO_DIMS,), np.float32)
+            "proprio": gym.spaces.Box(-np.inf, np.inf, (PROPRIO_DIMS,), np.float32),
+            "previous_action": gym.spaces.Box(-1.0, 1.0, (5,), np.float32),
         }
         if obs_mode in ("state", "both"):
             spaces["objects"] = gym.spaces.Box(-np.inf, np.inf, (OBJECT_DIMS,), np.float32)
@@ -211,9 +212,11 @@ class MiniStackEnv(gym.Env):
 
     def _observation(self, contacts: rewards.Contacts) -> dict[str, np.ndarray]:
         d = self.data
-        obs: dict[str, np.ndarray] = {"proprio": np.concatenate([
-            d.qpos[:4], [d.qpos[4] + d.qpos[5], float(contacts.grasped is not None)], self._prev_action,
-        ]).astype(np.float32)}
+        obs: dict[str, np.ndarray] = {
+            "proprio": np.concatenate([d.qpos[:4], [d.qpos[4] + d.qpos[5], float(contacts.grasped is not None)]]
+                                      ).astype(np.float32),
+            "previous_action": self._prev_action.copy(),
+        }
         if self.obs_mode != "vision":
             poses = self.object_poses()
             offsets = poses[:, :3] - d.qpos[None, :3]
