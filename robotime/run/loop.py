@@ -78,7 +78,7 @@ def _write_json(path: Path, data: Any) -> None:
 @dataclass
 class _Progress:
     gradient_steps: int = 0
-    online_env_steps: int = 0  # of the episodes the checkpointed learner has trained on
+    online_env_steps: int = 0  # environment steps of the student episodes so far
 
 
 class Run:
@@ -231,10 +231,10 @@ class Run:
         last_eval: dict[str, float] = {}
 
         def describe() -> str:
-            online_success = np.mean([episode_success(e) for e in online_eps[-20:]]) if online_eps else float("nan")
-            ev = f" eval {last_eval['success']:.2f}" if last_eval else ""
-            return (f"{m.name}: episodes {n_used()}/{c.budget} | student success (last 20) {online_success:.2f}"
-                    f"{ev} | grad steps {progress.gradient_steps}")
+            student = (f" | student success (last 20) {np.mean([episode_success(e) for e in online_eps[-20:]]):.2f}"
+                       if online_eps else "")
+            ev = f" | eval {last_eval['success']:.2f}" if last_eval else ""
+            return f"{m.name}: episodes {n_used()}/{c.budget}{student}{ev} | grad steps {progress.gradient_steps}"
 
         def do_eval(label: str) -> None:
             result = self._evaluate(learner, state, c.eval_episodes_during, label)

@@ -79,6 +79,7 @@ def _yaw_of(quat: np.ndarray) -> float:
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
+DONE_HEIGHT = 0.23  # far above any approach, so a student cannot mistake waiting for approaching
 PLACEMENT_DIRECTION = np.array([np.cos(0.6), np.sin(0.6)])
 
 
@@ -133,8 +134,8 @@ class ScriptedTeacher:
             delta = np.append(target_xyz - pinch, _reachable_yaw(target_yaw, yaw) - yaw)
             return np.clip(0.8 * delta / STEP_SCALE, -speed, speed)
 
-        if rested and not holding:  # done: let go and back off upwards
-            return move(np.array([pinch[0], pinch[1], blue_top + 2 * red_h + 0.08])), False
+        if rested and not holding:  # done: back off to the top of the workspace and wait there
+            return move(np.array([pinch[0], pinch[1], DONE_HEIGHT])), False
 
         if holding:  # carry red over blue, descend while aligned, let go at the release height
             xy_err = blue[:2] + k.placement_error * PLACEMENT_DIRECTION - red[:2]
