@@ -80,8 +80,9 @@ def _export_minari(args: argparse.Namespace) -> int:
     with warnings.catch_warnings():  # Minari nags about optional metadata (author, permalink, eval env)
         warnings.filterwarnings("ignore", category=UserWarning, module="minari")
         dataset = export_minari(args.directory, args.out, minari_root=args.root)
-    print(f"exported {dataset.total_episodes} episodes ({dataset.total_steps} steps) as Minari dataset {args.out!r}"
-          f" to {dataset.storage.data_path if hasattr(dataset, 'storage') else args.root}")
+    where = args.root or "$MINARI_DATASETS_PATH (default ~/.minari/datasets)"
+    print(f"exported {dataset.total_episodes} episodes ({dataset.total_steps} steps) as Minari dataset {args.out!r} "
+          f"under {where}; load it with minari.load_dataset({args.out!r})")
     return 0
 
 

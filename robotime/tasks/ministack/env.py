@@ -75,7 +75,7 @@ class MiniStackEnv(gym.Env):
         self.reward_kind, self.episode_steps = reward, episode_steps
         self._substeps = round(CONTROL_TIMESTEP / PHYSICS_TIMESTEP)
         self._renderer: mujoco.Renderer | None = None
-        self._model_key: Triplet | None = None
+        self.triplet: Triplet | None = None
         self.action_space = gym.spaces.Box(
             np.array([-1, -1, -1, -1, 0], np.float32), np.ones(5, np.float32), dtype=np.float32
         )
@@ -94,11 +94,11 @@ class MiniStackEnv(gym.Env):
 
     # -- model -----------------------------------------------------------------------
     def _load(self, triplet: Triplet) -> None:
-        if triplet == self._model_key:
+        if triplet == self.triplet:
             return
         self.model = mujoco.MjModel.from_xml_string(build_mjcf(triplet))
         self.data = mujoco.MjData(self.model)
-        self.triplet, self._model_key = triplet, triplet
+        self.triplet = triplet
         m = self.model
         gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
         self.geom_ids = {
@@ -229,7 +229,7 @@ class MiniStackEnv(gym.Env):
 
     def _info(self, contacts: rewards.Contacts) -> dict[str, Any]:
         poses = self.object_poses()
-        sparse = rewards.sparse_reward(poses, self._sizes.reshape(3, 3), contacts)
+        sparse = rewards.sparse_reward(poses, contacts)
         shaped = rewards.shaped_reward(self.data.qpos[:3], poses, self._sizes.reshape(3, 3), contacts)
         return {"sparse_reward": sparse, "shaped_reward": shaped, "success": bool(sparse == 1.0),
                 "triplet": self.triplet.name}

@@ -56,7 +56,7 @@ def contacts_from_data(data: mujoco.MjData, geom_ids: dict) -> Contacts:
     return Contacts(frozenset(pairs), both[0] if both else None)
 
 
-def sparse_reward(poses: np.ndarray, half_extents: np.ndarray, contacts: Contacts) -> float:
+def sparse_reward(poses: np.ndarray, contacts: Contacts) -> float:
     """1.0 when red rests on blue (module docstring), else 0.0. ``poses`` is (3, 7)."""
     red, blue = poses[0, :3], poses[2, :3]
     aligned = np.linalg.norm(red[:2] - blue[:2]) <= XY_TOLERANCE
@@ -68,7 +68,7 @@ def sparse_reward(poses: np.ndarray, half_extents: np.ndarray, contacts: Contact
 
 def shaped_reward(pinch: np.ndarray, poses: np.ndarray, half_extents: np.ndarray, contacts: Contacts) -> float:
     """The staged shaped reward in [0, 1] (module docstring)."""
-    if sparse_reward(poses, half_extents, contacts):
+    if sparse_reward(poses, contacts):
         return 1.0
     red, blue = poses[0, :3], poses[2, :3]
     reach = 1.0 - np.tanh(10.0 * np.linalg.norm(pinch - red))
