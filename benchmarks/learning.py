@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -115,7 +116,8 @@ def main() -> None:
             store_dir = Path(config.dataset_cache) / dataset_name(config)
             collect_teacher_episodes(config.task, config.triplet, config.teacher, config.n_offline, store_dir,
                                      seed=config.seed, obs_mode=config.obs_mode, image_size=config.image_size)
-    with ProcessPoolExecutor(args.workers) as pool:
+    # spawn, not fork: a forked child inherits the parent's EGL context and JAX runtime and hangs
+    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [(kwargs, pool.submit(run_one, kwargs, run_out)) for kwargs, run_out in jobs]
         results = []
         for kwargs, fut in futures:
