@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robotime.agents import STATE_KEYS, VISION_KEYS, Learner, LearnerConfig
+from robotime.agents import Learner, LearnerConfig
 
 CAMERA = (64, 64, 3)
 SPEC = {
@@ -34,6 +34,8 @@ SPEC = {
     "camera_left": (CAMERA, np.uint8),
     "camera_right": (CAMERA, np.uint8),
 }
+STATE_KEYS = ("proprio", "objects")
+VISION_KEYS = ("camera_left", "camera_right", "proprio")
 CASES = (  # name, obs keys, batch, timed updates per repeat
     ("state_b64", STATE_KEYS, 64, 100),
     ("state_b256", STATE_KEYS, 256, 40),

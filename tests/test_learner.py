@@ -9,8 +9,6 @@ import pytest
 
 from robotime.agents import (
     METHODS,
-    STATE_KEYS,
-    VISION_KEYS,
     CriticConfig,
     Learner,
     LearnerConfig,
@@ -36,6 +34,10 @@ CONFIG = LearnerConfig(
     critic=CriticConfig(num_next_action_samples=2),
     schedule_steps=11,
 )
+
+
+STATE_KEYS = ("proprio", "objects")
+VISION_KEYS = ("camera_left", "camera_right", "proprio")
 
 
 @functools.cache

@@ -3,7 +3,7 @@
 from robotime.agents.critic import CriticConfig
 from robotime.agents.learner import Learner, LearnerConfig, LearnerState
 from robotime.agents.methods import METHODS, AwacSchedule, Method, get_method, sample_prior
-from robotime.agents.networks import STATE_KEYS, VISION_KEYS, NetworkConfig, make_obs_spec
+from robotime.agents.networks import NetworkConfig, make_obs_spec
 
 __all__ = [
     "AwacSchedule",
@@ -14,8 +14,6 @@ __all__ = [
     "METHODS",
     "Method",
     "NetworkConfig",
-    "STATE_KEYS",
-    "VISION_KEYS",
     "get_method",
     "make_obs_spec",
     "sample_prior",

@@ -107,7 +107,7 @@ class Learner:
 
     ``method``: a ``Method`` row or its name in ``METHODS``. ``obs_spec``: key ->
     (shape, dtype) per step (see ``networks.make_obs_spec``); ``obs_keys`` selects the
-    keys the student sees (e.g. ``networks.STATE_KEYS`` or ``VISION_KEYS``), other keys
+    keys the student sees (the run loop derives them with ``robotime.run.loop.student_keys``), other keys
     of observations and batches are ignored.
 
     - ``init(rng) -> LearnerState``

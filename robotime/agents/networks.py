@@ -54,8 +54,6 @@ from robotime.distributions import ARM_DIMS, GRIPPER_CLASSES
 Array = jax.Array
 DistParams = dict[str, Array]
 
-STATE_KEYS: tuple[str, ...] = ("proprio", "objects")
-VISION_KEYS: tuple[str, ...] = ("camera_left", "camera_right", "proprio")
 
 
 @dataclass(frozen=True)
