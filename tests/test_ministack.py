@@ -129,3 +129,22 @@ def test_bad_input_errors_name_the_problem():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="5 finite floats"):
         env.step(np.zeros(3))
+
+
+def test_yaw_features_are_the_half_turn_symmetric_angle_to_each_object():
+    env = MiniStackEnv(triplet="1")
+    env.reset(seed=0)
+    r, g, b = _scene(env)
+    yaws = np.array([0.5, -1.2, 2.0])
+    poses = [np.concatenate([[0.05 * i, 0.0, h], [np.cos(y / 2), 0.0, 0.0, np.sin(y / 2)]])
+             for i, (h, y) in enumerate(zip((r, g, b), yaws))]
+    gripper_yaw = 0.3
+    obs, _ = env.set_state(poses, gripper=np.array([0.0, 0.1, 0.2, gripper_yaw]))
+    np.testing.assert_allclose(obs["proprio"][6:], [np.sin(2 * gripper_yaw), np.cos(2 * gripper_yaw)], atol=1e-3)
+    turn = obs["objects"][30:].reshape(3, 2)
+    expected = np.stack([np.sin(2 * (yaws - gripper_yaw)), np.cos(2 * (yaws - gripper_yaw))], axis=-1)
+    np.testing.assert_allclose(turn, expected, atol=1e-3)
+    # a half turn of an object is the same grasp: the features do not change
+    poses[0][3:] = [np.cos((yaws[0] + np.pi) / 2), 0.0, 0.0, np.sin((yaws[0] + np.pi) / 2)]
+    obs_turned, _ = env.set_state(poses, gripper=np.array([0.0, 0.1, 0.2, gripper_yaw]))
+    np.testing.assert_allclose(obs_turned["objects"][30:32], turn[0], atol=1e-3)

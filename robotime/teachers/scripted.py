@@ -106,7 +106,7 @@ class ScriptedTeacher:
                 f"the scripted teacher needs the privileged observations {missing}; "
                 "make the environment with obs_mode='state' or 'both'"
             )
-        proprio = np.concatenate([np.atleast_2d(obs["proprio"]), np.atleast_2d(obs["previous_action"])], axis=-1)
+        proprio = np.concatenate([np.atleast_2d(obs["proprio"])[:, :6], np.atleast_2d(obs["previous_action"])], axis=-1)
         objects = np.atleast_2d(obs["objects"])
         sizes = np.atleast_2d(obs["object_sizes"])
         rows = [self._act(p, o[:21].reshape(3, 7), s.reshape(3, 3)) for p, o, s in zip(proprio, objects, sizes)]

@@ -5,10 +5,14 @@ about z, each in [-1, 1] (scaled to ``MAX_VELOCITY``, integrated into a target t
 clipped to the workspace box), then the gripper command (< 0.5 open, >= 0.5 close).
 
 Observations (dict):
-  proprio      float32 (6): pinch position (3), yaw (1), finger gap (1), grasp flag (1)
+  proprio      float32 (8): pinch position (3), yaw (1), finger gap (1), grasp flag (1),
+               sin and cos of twice the yaw (2: the parallel gripper is symmetric under a half turn)
   previous_action float32 (5): the last action as executed (arm clipped, gripper 0/1)
-  objects      float32 (30): red, green, blue poses, each position (3) + quaternion wxyz (4),
-               then each object's position relative to the pinch point (3 x 3), as in RGB-stacking
+  objects      float32 (36): red, green, blue poses, each position (3) + quaternion wxyz (4),
+               then each object's position relative to the pinch point (3 x 3), as in RGB-stacking,
+               then each object's yaw relative to the gripper's as sin and cos of twice the
+               difference (3 x 2): the angle a grasp must turn through, continuous across the
+               half-turn symmetry, which the raw quaternion leaves a network to work out
   object_sizes float32 (9):  half extents of red, green, blue in their resting frames
   camera_left, camera_right  uint8 (H, W, 3), only in the ``vision`` and ``both`` modes
 
@@ -39,10 +43,16 @@ EPISODE_STEPS = 100
 MAX_VELOCITY = np.array([0.15, 0.15, 0.15, 1.5])  # m/s, m/s, m/s, rad/s
 OBS_MODES = ("state", "vision", "both")
 SPAWN_HALF = 0.09  # objects and gripper start in [-SPAWN_HALF, SPAWN_HALF]^2
-PROPRIO_DIMS = 6
-OBJECT_DIMS = 30
+PROPRIO_DIMS = 8
+OBJECT_DIMS = 36
 
 ObsMode = Literal["state", "vision", "both"]
+
+
+def _yaw_of(quats: np.ndarray) -> np.ndarray:
+    """Rotation about z of unit quaternions wxyz ``(..., 4)``."""
+    w, x, y, z = np.moveaxis(quats, -1, 0)
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def _yaw_quat(yaw: float) -> np.ndarray:
@@ -213,14 +223,17 @@ class MiniStackEnv(gym.Env):
     def _observation(self, contacts: rewards.Contacts) -> dict[str, np.ndarray]:
         d = self.data
         obs: dict[str, np.ndarray] = {
-            "proprio": np.concatenate([d.qpos[:4], [d.qpos[4] + d.qpos[5], float(contacts.grasped is not None)]]
-                                      ).astype(np.float32),
+            "proprio": np.concatenate([d.qpos[:4], [d.qpos[4] + d.qpos[5], float(contacts.grasped is not None),
+                                                    np.sin(2 * d.qpos[3]), np.cos(2 * d.qpos[3])]]).astype(np.float32),
             "previous_action": self._prev_action.copy(),
         }
         if self.obs_mode != "vision":
             poses = self.object_poses()
             offsets = poses[:, :3] - d.qpos[None, :3]
-            obs["objects"] = np.concatenate([poses.reshape(-1), offsets.reshape(-1)]).astype(np.float32)
+            relative_yaw = 2 * (_yaw_of(poses[:, 3:]) - d.qpos[3])
+            turn = np.stack([np.sin(relative_yaw), np.cos(relative_yaw)], axis=-1)
+            obs["objects"] = np.concatenate([poses.reshape(-1), offsets.reshape(-1), turn.reshape(-1)]
+                                            ).astype(np.float32)
             obs["object_sizes"] = self._sizes.copy()
         if self.obs_mode != "state":
             for cam in CAMERAS:
