@@ -43,6 +43,8 @@ def summarise(results: list[dict]) -> dict:
         mean, std = mean_and_spread([r["final_success"] for r in rs])
         summary[method] = {"success_mean": mean, "success_std": std, "seeds": [r["seed"] for r in rs],
                            "per_seed": [r["final_success"] for r in rs],
+                           "sampled_mean": mean_and_spread([r["final_sampled_success"] for r in rs])[0],
+                           "sampled_per_seed": [r["final_sampled_success"] for r in rs],
                            "teacher_mean": mean_and_spread([r["teacher_success"] for r in rs])[0],
                            "offline_fraction": rs[0]["offline_fraction"],
                            "gradient_steps": rs[0]["gradient_steps"],
@@ -55,11 +57,15 @@ def plot(summary: dict, teacher: float, out: Path, title: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
 
     names = list(summary)
+    x = np.arange(len(names))
     fig, ax = plt.subplots(figsize=(8, 4))
-    ax.bar(names, [summary[n]["success_mean"] for n in names], yerr=[summary[n]["success_std"] for n in names],
-           capsize=4, color="tab:blue")
+    ax.bar(x - 0.2, [summary[n]["success_mean"] for n in names], 0.4, yerr=[summary[n]["success_std"] for n in names],
+           capsize=4, color="tab:blue", label="mode policy (the evaluation)")
+    ax.bar(x + 0.2, [summary[n]["sampled_mean"] for n in names], 0.4, color="tab:orange", label="sampled actions")
+    ax.set_xticks(x, names)
     ax.axhline(teacher, color="k", linestyle="--", label="teacher")
     ax.set_ylabel("success (mean over seeds)")
     ax.set_ylim(0, 1)
@@ -124,7 +130,7 @@ def main() -> None:
             r = fut.result()
             results.append(r)
             print(f"{r['obs_mode']:6s} {r['method']:13s} seed {r['seed']}: success {100 * r['final_success']:5.1f} % "
-                  f"(teacher {100 * r['teacher_success']:.1f} %), {r['gradient_steps']} steps, {r['wall_seconds']:.0f} s",
+                  f"(sampled actions {100 * r['final_sampled_success']:.1f} %, teacher {100 * r['teacher_success']:.1f} %), {r['gradient_steps']} steps, {r['wall_seconds']:.0f} s",
                   flush=True)
     state = summarise([r for r in results if r["obs_mode"] == "state"])
     vision = summarise([r for r in results if r["obs_mode"] == "vision"])
@@ -133,7 +139,8 @@ def main() -> None:
           f"seeds {args.seeds}")
     for method, s in state.items():
         print(f"  {method:13s} offline {s['offline_fraction']:.2f}: {100 * s['success_mean']:5.1f} ± "
-              f"{100 * s['success_std']:4.1f} %  (per seed {[round(100 * v, 1) for v in s['per_seed']]}), "
+              f"{100 * s['success_std']:4.1f} %  (per seed {[round(100 * v, 1) for v in s['per_seed']]}; "
+              f"sampled actions {100 * s['sampled_mean']:.1f} %), "
               f"{s['gradient_steps']} grad steps, {s['wall_seconds_mean']:.0f} s per run")
     checks = {}
     if {"r-crr"} <= set(state):

@@ -24,7 +24,8 @@ class RunConfig:
                       offline phase (the paper: 1M for offline methods, 500k for AWAC)
     offline_batch_fraction  share of each batch drawn from D when D and B are mixed
     beta              prior mixture weight of the teacher (None: the method's default)
-    eta               temperature of the exponential weights
+    eta               temperature of the exponential weights (KL-constrained methods,
+                      MPO and R-MPO, learn theirs from the KL bound instead)
     eval_every        evaluate every this many episodes used (and every
                       ``offline_eval_every`` gradient steps for offline-only methods)
     """

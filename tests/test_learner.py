@@ -99,8 +99,17 @@ def test_state_update_runs_for_every_method(name):
     temps = [m["temperature"] for m in history]
     if name == "awac":
         np.testing.assert_allclose(temps, [1.0] * 5 + [0.1], rtol=1e-5)
+    elif METHODS[name].kl_constrained:  # learned by its dual, from MPO's initial 10
+        assert temps[0] == pytest.approx(10.0, rel=1e-4) and temps[-1] != temps[0]
+        assert {"e_step_kl", "kl_mean", "kl_std", "kl_gripper"} <= set(history[0])
     else:
         assert temps == [METHODS[name].temperature] * 6
+    assert (state.target_actor_params is not None) == METHODS[name].needs_target_actor
+    if METHODS[name].needs_target_actor:  # Polyak-averaged: moved, but less than the actor
+        init = learner(name).init(jax.random.PRNGKey(0)).actor_params
+        leaf = lambda p: jax.tree.leaves(p)[-1]
+        moved = np.abs(np.asarray(leaf(state.target_actor_params) - leaf(init))).max()
+        assert 0 < moved < np.abs(np.asarray(leaf(state.actor_params) - leaf(init))).max()
 
 
 def test_vision_update_runs():

@@ -21,7 +21,9 @@ TABLE = {
     "dagger": ("B", "teacher", "one", 0.0, False, False),
     "dagger-mixed": ("D+B", "teacher", "one", 0.0, False, False),
     "r-crr": ("D+B", "behaviour", "softmax", 0.75, True, False),
-    "r-crr-target": ("D+B", "current", "softmax", 0.75, True, False),
+    "r-crr-target": ("D+B", "target", "softmax", 0.75, True, False),
+    "mpo": ("B", "target", "softmax", 0.0, True, False),
+    "r-mpo": ("D+B", "target", "softmax", 0.1, True, False),
 }
 
 
@@ -30,6 +32,9 @@ def test_table_rows(name):
     m = METHODS[name]
     assert (m.data, m.prior, m.weight, m.beta, m.needs_critic, m.offline_only) == TABLE[name]
     assert (m.schedule is not None) == (name == "awac")
+    assert m.kl_constrained == (name in ("mpo", "r-mpo"))
+    assert m.reward == ("shaped" if name == "mpo" else "sparse")  # the paper's MPO baseline learns from shaped reward
+    assert m.reward_key == {"sparse": "rewards", "shaped": "shaped_rewards"}[m.reward]
 
 
 def test_batch_keys_follow_the_row():
@@ -53,6 +58,10 @@ def test_get_method_and_validation():
         Method("x", data="online", prior="behaviour", weight="softmax")
     with pytest.raises(ValueError, match="learn nothing"):
         Method("x", data="B", prior="current", weight="one")
+    with pytest.raises(ValueError, match="KL-constrained update needs"):
+        Method("x", data="B", prior="behaviour", weight="softmax", kl_constrained=True)
+    with pytest.raises(ValueError, match="reward must be one of"):
+        Method("x", data="B", prior="target", weight="softmax", reward="dense")
 
 
 def _dist(mean, std, batch):
@@ -69,16 +78,16 @@ def test_behaviour_actions_prior_is_the_stored_action():
     np.testing.assert_array_equal(prior, actions[:, None, :])
 
 
-@pytest.mark.parametrize("name,base", [("r-crr", "behaviour"), ("r-crr-target", "current")])
-def test_mixture_prior_draws_teacher_with_probability_beta(name, base):
+@pytest.mark.parametrize("name,beta", [("r-crr", 0.75), ("r-crr-target", 0.75), ("r-mpo", 0.1)])
+def test_mixture_prior_draws_teacher_with_probability_beta(name, beta):
     b, n = 200, 50
     batch = {"behaviour": _dist(-0.5, 1e-3, b), "teacher": _dist(0.5, 1e-3, b)}
-    current = _dist(-0.5, 1e-3, b)
-    prior = sample_prior(METHODS[name], batch, current, jax.random.PRNGKey(1), n)
+    current = target = _dist(-0.5, 1e-3, b)
+    prior = sample_prior(METHODS[name], batch, current, jax.random.PRNGKey(1), n, target)
     assert prior.shape == (b, n, 5)
     from_teacher = np.asarray(prior[..., 0] > 0)
-    # 10,000 Bernoulli(0.75) draws: std 0.0043
-    assert abs(from_teacher.mean() - 0.75) < 0.02
+    # 10,000 Bernoulli(beta) draws: std at most 0.005
+    assert abs(from_teacher.mean() - beta) < 0.02
     # each sample is wholly from one component
     np.testing.assert_array_equal(np.asarray(prior[..., :4] > 0), np.repeat(from_teacher[..., None], 4, -1))
 

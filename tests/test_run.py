@@ -68,6 +68,26 @@ def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path
     assert train(config, tmp_path / "run", show_progress=False) == result
 
 
+@pytest.mark.parametrize("method, fraction, reward_key", [("mpo", 0.0, "shaped_rewards"), ("r-mpo", 0.5, "rewards")])
+def test_kl_constrained_methods_run_end_to_end_on_their_reward(tmp_path, monkeypatch, method, fraction, reward_key):
+    from robotime.data.replay import MixedSampler
+
+    seen = set()
+    sample = MixedSampler.sample
+
+    def spy(self, *args, **kwargs):
+        seen.add(kwargs["reward_key"])
+        return sample(self, *args, **kwargs)
+
+    monkeypatch.setattr(MixedSampler, "sample", spy)
+    config = tiny(tmp_path, method=method, budget=2, offline_fraction=fraction, updates_per_step=2.0)
+    result = train(config, tmp_path / "run", show_progress=False)
+    assert result["online_episodes"] == 2 - config.n_offline and result["gradient_steps"] > 0
+    assert seen == {reward_key}  # the paper's MPO baseline learns from the shaped reward
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert any("e_step_kl" in r for r in records if r["kind"] == "train")
+
+
 def test_offline_methods_share_the_cached_dataset(tmp_path):
     bc = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=10),
                tmp_path / "bc", show_progress=False)

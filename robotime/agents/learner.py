@@ -13,6 +13,11 @@ jit-compiled ``update(state, batch, rng) -> (state, metrics)`` that, in one pass
 4. takes one Adam step on the actor and one on the critic (separate optimisers,
    gradient norms clipped per network) and updates the target critic.
 
+Methods with a "target" prior keep a target actor pi_k, updated like the target critic.
+KL-constrained methods (MPO, R-MPO) replace step 3's fixed-temperature weights and
+weighted log-likelihood by MPO's loss (mpo.py) and take one more Adam step, on its
+dual variables.
+
 The Q-values for the weights come from the online critic of this step, gradient
 stopped. The state is a ``LearnerState`` pytree of arrays: checkpoint it with
 ``state_to_bytes`` / ``state_from_bytes`` (flax msgpack), or pickle it.
@@ -32,6 +37,7 @@ import optax
 
 from robotime import distributions
 from robotime.agents import critic as critic_lib
+from robotime.agents import mpo
 from robotime.agents.methods import Method, get_method, sample_prior
 from robotime.agents.networks import (
     Actor,
@@ -47,7 +53,7 @@ from robotime.agents.objective import eqw_loss, eqw_weights
 
 Array = jax.Array
 Params = Any
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -62,6 +68,7 @@ class LearnerConfig:
 
     network: NetworkConfig = field(default_factory=NetworkConfig)
     critic: critic_lib.CriticConfig = field(default_factory=critic_lib.CriticConfig)
+    mpo: mpo.MpoConfig = field(default_factory=mpo.MpoConfig)
     actor_learning_rate: float = 1e-4
     critic_learning_rate: float = 1e-4
     max_grad_norm: float = 40.0
@@ -76,7 +83,9 @@ class LearnerConfig:
 
 
 class LearnerState(NamedTuple):
-    """Everything an update changes. Critic entries are None for methods without a critic."""
+    """Everything an update changes. Entries a method does not use are None: the critic's
+    without a critic, the target actor's without a "target" prior, the duals unless
+    KL-constrained."""
 
     step: Array
     actor_params: Params
@@ -84,6 +93,9 @@ class LearnerState(NamedTuple):
     critic_params: Params | None
     target_critic_params: Params | None
     critic_opt_state: optax.OptState | None
+    target_actor_params: Params | None = None
+    duals: mpo.MpoDuals | None = None
+    dual_opt_state: optax.OptState | None = None
 
 
 def _optimizer(learning_rate: float, max_grad_norm: float) -> optax.GradientTransformation:
@@ -135,6 +147,7 @@ class Learner:
         self.critic = Critic(self.spec, self.config.network)
         self._actor_opt = _optimizer(self.config.actor_learning_rate, self.config.max_grad_norm)
         self._critic_opt = _optimizer(self.config.critic_learning_rate, self.config.max_grad_norm)
+        self._dual_opt = optax.adam(self.config.mpo.dual_learning_rate)
         self.update = jax.jit(self._update)
         self.act = jax.jit(self._act)
         self.mode_action = jax.jit(self._mode_action)
@@ -148,6 +161,11 @@ class Learner:
             critic_params = self.critic.init(critic_key, obs, jnp.zeros((1, 1, distributions.ACTION_DIMS)))
             target = jax.tree.map(jnp.copy, critic_params)
             critic_opt_state = self._critic_opt.init(critic_params)
+        target_actor = jax.tree.map(jnp.copy, actor_params) if self.method.needs_target_actor else None
+        duals = dual_opt_state = None
+        if self.method.kl_constrained:
+            duals = mpo.init_duals(self.config.mpo)
+            dual_opt_state = self._dual_opt.init(duals)
         return LearnerState(
             step=jnp.zeros((), jnp.int32),
             actor_params=actor_params,
@@ -155,6 +173,9 @@ class Learner:
             critic_params=critic_params,
             target_critic_params=target,
             critic_opt_state=critic_opt_state,
+            target_actor_params=target_actor,
+            duals=duals,
+            dual_opt_state=dual_opt_state,
         )
 
     # ---------------------------------------------------------------- acting
@@ -192,7 +213,8 @@ class Learner:
 
         Metrics (scalars): actor_loss, weight_max, weight_ess (mean per-state effective
         sample size of the weights / N), policy_std, temperature, actor_grad_norm and,
-        with a critic, critic_loss, q_mean (expected Q of the batch actions), critic_grad_norm.
+        with a critic, critic_loss, q_mean (expected Q of the batch actions), critic_grad_norm;
+        KL-constrained methods add e_step_kl, kl_mean, kl_std, kl_gripper, alpha_mean, alpha_std.
         """
         self._check_batch(batch)
         method, cfg = self.method, self.config
@@ -201,10 +223,14 @@ class Learner:
         next_key, prior_key, baseline_key = jax.random.split(rng, 3)
         sg = jax.lax.stop_gradient
 
-        def loss_fn(params: tuple[Params, Params]) -> tuple[Array, dict[str, Array]]:
-            actor_params, critic_params = params
+        target_policy = None
+        if method.needs_target_actor:
+            target_policy = sg(self.actor.apply(state.target_actor_params, batch["obs"]))
+
+        def loss_fn(params: tuple[Params, Params, mpo.MpoDuals | None]) -> tuple[Array, dict[str, Array]]:
+            actor_params, critic_params, duals = params
             policy = self.actor.apply(actor_params, batch["obs"])
-            prior_actions = sample_prior(method, batch, sg(policy), prior_key, n)
+            prior_actions = sample_prior(method, batch, sg(policy), prior_key, n, target=target_policy)
             metrics: dict[str, Array] = {}
             critic_loss = jnp.zeros(())
             weights = jnp.ones(prior_actions.shape[:-1])
@@ -228,9 +254,16 @@ class Learner:
                     scored = jnp.concatenate([prior_actions, sample_actions(sg(policy), baseline_key, n)], axis=1)
                 q = expected_q(self.critic.apply(sg(critic_params), sg(features), scored, method=Critic.head), self.atoms)
                 k = prior_actions.shape[1]
-                weights = eqw_weights(method.weight, q[:, :k], eta, q[:, k:], method.max_weight)
                 metrics |= {"critic_loss": critic_loss, "q_mean": jnp.mean(expected_q(q_logits, self.atoms))}
-            actor_loss = eqw_loss(policy, prior_actions, weights)
+                if method.kl_constrained:
+                    actor_loss, mpo_metrics = mpo.mpo_loss(policy, target_policy, prior_actions, q[:, :k], duals,
+                                                           cfg.mpo)
+                    weights = mpo_metrics.pop("weights")
+                    metrics |= mpo_metrics
+                else:
+                    weights = eqw_weights(method.weight, q[:, :k], eta, q[:, k:], method.max_weight)
+            if not method.kl_constrained:
+                actor_loss = eqw_loss(policy, prior_actions, weights)
             ess = jnp.sum(weights, -1) ** 2 / jnp.maximum(jnp.sum(weights**2, -1), 1e-12) / weights.shape[-1]
             metrics |= {
                 "actor_loss": actor_loss,
@@ -240,8 +273,8 @@ class Learner:
             }
             return actor_loss + critic_loss, metrics
 
-        grads, metrics = jax.grad(loss_fn, has_aux=True)((state.actor_params, state.critic_params))
-        actor_grads, critic_grads = grads
+        grads, metrics = jax.grad(loss_fn, has_aux=True)((state.actor_params, state.critic_params, state.duals))
+        actor_grads, critic_grads, dual_grads = grads
         updates, actor_opt_state = self._actor_opt.update(actor_grads, state.actor_opt_state, state.actor_params)
         step = state.step + 1
         new_state = state._replace(
@@ -249,7 +282,15 @@ class Learner:
             actor_params=optax.apply_updates(state.actor_params, updates),
             actor_opt_state=actor_opt_state,
         )
-        metrics |= {"temperature": jnp.asarray(eta, jnp.float32), "actor_grad_norm": optax.tree.norm(actor_grads)}
+        metrics.setdefault("temperature", jnp.asarray(eta, jnp.float32))
+        metrics["actor_grad_norm"] = optax.tree.norm(actor_grads)
+        if method.needs_target_actor:
+            new_state = new_state._replace(target_actor_params=critic_lib.update_target(
+                new_state.actor_params, state.target_actor_params, step, cfg.critic))
+        if method.kl_constrained:
+            updates, dual_opt_state = self._dual_opt.update(dual_grads, state.dual_opt_state, state.duals)
+            new_state = new_state._replace(duals=optax.apply_updates(state.duals, updates),
+                                           dual_opt_state=dual_opt_state)
         if method.needs_critic:
             updates, critic_opt_state = self._critic_opt.update(critic_grads, state.critic_opt_state, state.critic_params)
             critic_params = optax.apply_updates(state.critic_params, updates)

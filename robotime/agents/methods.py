@@ -14,18 +14,25 @@ from a prior, on states from a data source. A row fixes
   was when it acted;
   ``"teacher"``: N samples of the stored teacher distribution (relabelled at
   insertion, DAgger); ``"current"``: N samples of the current policy pi_theta;
+  ``"target"``: N samples of the target policy pi_k, a slowly updated copy of the
+  actor (MPO's prior);
 - ``beta``: the teacher share of the prior mixture ``(1 - beta) prior + beta teacher``
   (Eqs. (prior_rcrr), (prior_rmpo)); each of the N samples comes from the teacher
   with probability beta;
 - ``weight``: the rule of ``robotime.agents.objective`` ("one", "advantage",
-  "softmax") with its fixed temperature ``eta`` and, for "advantage", ``max_weight``.
+  "softmax") with its fixed temperature ``eta`` and, for "advantage", ``max_weight``;
+- ``kl_constrained``: MPO's update instead (robotime.agents.mpo): "softmax" weights
+  whose temperature is learned from a KL bound, and a weighted maximum likelihood with
+  decoupled KL trust regions to the target policy;
+- ``reward``: the reward the critic learns, ``"sparse"`` (the task's) or ``"shaped"``
+  (the staged shaped reward; the paper's MPO baseline). Success is always sparse.
 
 DAgger's teacher supervision uses N samples of the stored teacher distribution with
 uniform weights, the eqw form (a Monte Carlo estimate of E_teacher[log pi]).
 
-MPO and R-MPO (KL-constrained, eta learned from a KL bound epsilon) are two further
-rows: data "B" / "D+B", prior "current" with beta 0 / 0.1, weight "softmax"; they need
-the learned-temperature fields that their issue adds.
+MPO and R-MPO are rows like the others: data "B" / "D+B", prior "target" with beta
+0 / 0.1 (Eq. (prior_rmpo)), "softmax" weights, ``kl_constrained``. R-CRR-target is
+R-CRR's KL-regularised objective (fixed eta) with R-MPO's prior.
 """
 
 from __future__ import annotations
@@ -44,9 +51,11 @@ from robotime.distributions import ACTION_DIMS, PARAM_KEYS
 
 Array = jax.Array
 DataSource = Literal["D", "B", "D+B", "scheduled"]
-PriorKind = Literal["behaviour_actions", "behaviour", "teacher", "current"]
+PriorKind = Literal["behaviour_actions", "behaviour", "teacher", "current", "target"]
+RewardKind = Literal["sparse", "shaped"]
 DATA_SOURCES: tuple[str, ...] = ("D", "B", "D+B", "scheduled")
-PRIORS: tuple[str, ...] = ("behaviour_actions", "behaviour", "teacher", "current")
+PRIORS: tuple[str, ...] = ("behaviour_actions", "behaviour", "teacher", "current", "target")
+REWARD_KEYS = {"sparse": "rewards", "shaped": "shaped_rewards"}  # replay columns
 
 
 def _ramp(x: Any, x0: float, x1: float, y0: float, y1: float, xp: Any) -> Any:
@@ -104,6 +113,8 @@ class Method:
     max_weight: float = 20.0
     offline_batch_fraction: float = 0.5
     schedule: AwacSchedule | None = None
+    kl_constrained: bool = False
+    reward: RewardKind = "sparse"
 
     def __post_init__(self) -> None:
         for field, value, allowed in (
@@ -115,12 +126,17 @@ class Method:
                 raise ValueError(f"method {self.name!r}: {field} must be one of {allowed}; got {value!r}")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"method {self.name!r}: beta must be in [0, 1]; got {self.beta}")
-        if self.beta > 0.0 and self.prior not in ("behaviour", "current"):
+        if self.beta > 0.0 and self.prior not in ("behaviour", "current", "target"):
             raise ValueError(
-                f"method {self.name!r}: a teacher mixture (beta > 0) mixes into a 'behaviour' or 'current' "
-                f"prior; got prior {self.prior!r}"
+                f"method {self.name!r}: a teacher mixture (beta > 0) mixes into a 'behaviour', 'current' or "
+                f"'target' prior; got prior {self.prior!r}"
             )
-        if self.prior == "current" and self.beta == 0.0 and self.weight == "one":
+        if self.kl_constrained and (self.weight != "softmax" or self.prior != "target"):
+            raise ValueError(f"method {self.name!r}: MPO's KL-constrained update needs 'softmax' weights on "
+                             f"samples of the 'target' prior; got {self.weight!r} weights, prior {self.prior!r}")
+        if self.reward not in REWARD_KEYS:
+            raise ValueError(f"method {self.name!r}: reward must be one of {tuple(REWARD_KEYS)}; got {self.reward!r}")
+        if self.prior in ("current", "target") and self.beta == 0.0 and self.weight == "one":
             raise ValueError(f"method {self.name!r}: uniform weights on the current policy's own samples learn nothing")
         if self.temperature <= 0.0 or self.max_weight <= 0.0:
             raise ValueError(f"method {self.name!r}: temperature and max_weight must be positive")
@@ -132,6 +148,15 @@ class Method:
     @property
     def needs_critic(self) -> bool:
         return self.weight != "one"
+
+    @property
+    def needs_target_actor(self) -> bool:
+        return self.prior == "target"
+
+    @property
+    def reward_key(self) -> str:
+        """The replay column the critic's returns are computed from."""
+        return REWARD_KEYS[self.reward]
 
     @property
     def offline_only(self) -> bool:
@@ -169,17 +194,26 @@ class Method:
 
 
 def sample_prior(
-    method: Method, batch: Mapping[str, Any], current: Mapping[str, Array], rng: Array, num_samples: int
+    method: Method,
+    batch: Mapping[str, Any],
+    current: Mapping[str, Array],
+    rng: Array,
+    num_samples: int,
+    target: Mapping[str, Array] | None = None,
 ) -> Array:
     """Actions of the method's prior per state: ``(B, K, 5)``, K = 1 for "behaviour_actions" else N.
 
-    ``current``: the current policy's (gradient-stopped) distribution at the batch states.
+    ``current`` / ``target``: the current and the target policy's (gradient-stopped)
+    distributions at the batch states (``target`` only for a "target" prior).
     A mixture picks the component of each sample by a Bernoulli(beta) draw and samples
     from the chosen component's parameters (one noise array serves both draws).
     """
     if method.prior == "behaviour_actions":
         return batch["actions"][:, None, :]
-    base = {"behaviour": batch.get("behaviour"), "teacher": batch.get("teacher"), "current": current}[method.prior]
+    base = {"behaviour": batch.get("behaviour"), "teacher": batch.get("teacher"), "current": current,
+            "target": target}[method.prior]
+    if base is None:
+        raise ValueError(f"method {method.name!r}: its {method.prior!r} prior was not given")
     if method.beta == 0.0:
         return sample_actions(base, rng, num_samples)
     teacher = batch["teacher"]
@@ -201,7 +235,9 @@ METHODS: dict[str, Method] = {
         Method("dagger", data="B", prior="teacher", weight="one"),
         Method("dagger-mixed", data="D+B", prior="teacher", weight="one"),
         Method("r-crr", data="D+B", prior="behaviour", weight="softmax", beta=0.75),
-        Method("r-crr-target", data="D+B", prior="current", weight="softmax", beta=0.75),
+        Method("r-crr-target", data="D+B", prior="target", weight="softmax", beta=0.75),
+        Method("mpo", data="B", prior="target", weight="softmax", kl_constrained=True, reward="shaped"),
+        Method("r-mpo", data="D+B", prior="target", weight="softmax", beta=0.1, kl_constrained=True),
     )
 }
 

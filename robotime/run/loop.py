@@ -43,7 +43,7 @@ from robotime.progress import progress_bar
 from robotime.run.actors import rollout
 from robotime.run.budget import awac_schedule_steps, updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
-from robotime.run.evaluate import EvalResult, evaluate
+from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
 from robotime.teachers.registry import make_teacher
@@ -152,9 +152,18 @@ class Run:
 
         return act
 
-    def _evaluate(self, learner: Learner, state: LearnerState, episodes: int, label: str) -> EvalResult:
+    def _evaluate(self, learner: Learner, state: LearnerState, episodes: int, label: str,
+                  stochastic: bool = False) -> EvalResult:
+        """Success of the mode policy (the paper's evaluation) or, with ``stochastic``, of
+        the sampled one the student acts with online, on the same evaluation seeds."""
+        counter = iter(range(1 << 30))
+        key = jax.random.PRNGKey(EVAL_SEED_OFFSET + self.config.seed)
+
         def policy(obs: dict[str, np.ndarray]) -> np.ndarray:
-            return np.asarray(learner.mode_action(state.actor_params, self._student_obs(batch_obs(obs)))[0])
+            student_obs = self._student_obs(batch_obs(obs))
+            if stochastic:
+                return np.asarray(learner.act(state.actor_params, student_obs, jax.random.fold_in(key, next(counter)))[0][0])
+            return np.asarray(learner.mode_action(state.actor_params, student_obs)[0])
 
         return evaluate(self.eval_env, policy, episodes, seed=self.config.seed, description=label,
                         show_progress=self.show_progress)
@@ -217,7 +226,8 @@ class Run:
             nonlocal state
             while progress.gradient_steps < target_steps:
                 rng = np.random.default_rng([c.seed, progress.gradient_steps])
-                batch = sampler.sample(rng, c.batch_size, c.n_step, c.discount, step=progress.gradient_steps)
+                batch = sampler.sample(rng, c.batch_size, c.n_step, c.discount, reward_key=m.reward_key,
+                                       step=progress.gradient_steps)
                 batch = {**batch, "obs": self._student_obs(batch["obs"]), "next_obs": self._student_obs(batch["next_obs"])}
                 state, metrics = learner.update(state, batch, jax.random.PRNGKey(c.seed * 7919 + progress.gradient_steps))
                 progress.gradient_steps += 1
@@ -278,12 +288,14 @@ class Run:
 
         final = self._evaluate(learner, state, c.eval_episodes, "final eval")
         recorder.eval(progress.gradient_steps, n_used(), len(online_eps), final)
+        sampled = self._evaluate(learner, state, c.eval_episodes, "final eval, sampled actions", stochastic=True)
         teacher = self._teacher_success()
         result = {
             "method": m.name, "task": c.task, "triplet": c.triplet, "teacher": c.teacher,
             "obs_mode": c.obs_mode, "budget": c.budget, "offline_fraction": c.offline_fraction, "seed": c.seed,
             "beta": m.beta, "eta": c.eta, "final_success": final.success, "success_ci95": list(final.ci95),
             "final_any_step_success": final.any_step_success, "eval_episodes": final.episodes,
+            "final_sampled_success": sampled.success, "final_sampled_ci95": list(sampled.ci95),
             "teacher_success": teacher.success, "teacher_ci95": list(teacher.ci95),
             "episodes_used": n_used(), "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
             "online_student_success": float(np.mean([episode_success(e) for e in online_eps])) if online_eps else None,

@@ -1,0 +1,183 @@
+"""MPO's KL-constrained policy improvement (paper Eq. (mpo), Abdolmaleki et al. 2018).
+
+E-step: the N prior samples of a state are weighted by softmax_j(Q(s, a_j) / eta), the
+same weights as Eq. (eqw)'s "softmax" rule, but eta is a dual variable learned so that
+the KL between the re-weighted sample distribution and the prior stays at epsilon:
+minimising  g(eta) = eta * epsilon + eta * mean_s log mean_j exp(Q(s, a_j) / eta)
+gives dg/deta = epsilon - mean_s KL(q_s || prior_s), zero when the mean KL is epsilon.
+
+M-step: weighted maximum likelihood of the samples with decoupled trust regions to the
+target policy pi_k (mean mu_k, std sigma_k, gripper logits l_k):
+
+- the arm's log-likelihood is split into ``log N(a; mu_theta, sigma_k)`` (only the
+  mean learns) plus ``log N(a; mu_k, sigma_theta)`` (only the std learns);
+- KL_mean = KL(N(mu_k, sigma_k) || N(mu_theta, sigma_k)) = (mu_theta - mu_k)^2 / (2 sigma_k^2),
+  KL_std = KL(N(mu_k, sigma_k) || N(mu_k, sigma_theta))
+         = log(sigma_theta / sigma_k) + sigma_k^2 / (2 sigma_theta^2) - 1/2,
+  each per arm dimension (``per_dimension``) or summed, and
+  KL_gripper = KL(Cat(l_k) || Cat(l_theta)) for the gripper, which has no decoupling;
+- each KL has its own Lagrange multiplier alpha, learned by the dual
+  ``alpha * (epsilon - KL)`` while the policy minimises ``alpha * KL``.
+
+rlax's ``mpo_loss`` (with ``LagrangePenalty``) computes the E-step weights, the
+temperature dual and the KL penalties from these pieces. Dual variables are stored
+unconstrained and projected with softplus.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import rlax
+
+from robotime import distributions
+
+Array = jax.Array
+LOG_2PI = float(np.log(2.0 * np.pi))
+MIN_DUAL = 1e-8
+
+
+@dataclass(frozen=True)
+class MpoConfig:
+    """Bounds and initial values of MPO's dual variables.
+
+    Defaults are those of DeepMind's JAX MPO: epsilon = 0.1 (E-step), epsilon_mean =
+    0.0025, epsilon_std = 1e-6, per-dimension arm constraints, initial temperature 10,
+    alpha_mean 10, alpha_std 1000, dual learning rate 1e-2. The gripper bound (not in the
+    reference, whose actions are all Gaussian) defaults to epsilon_mean.
+    """
+
+    epsilon: float = 0.1
+    epsilon_mean: float = 0.0025
+    epsilon_std: float = 1e-6
+    epsilon_gripper: float = 0.0025
+    per_dimension: bool = True
+    init_temperature: float = 10.0
+    init_alpha_mean: float = 10.0
+    init_alpha_std: float = 1000.0
+    init_alpha_gripper: float = 10.0
+    dual_learning_rate: float = 1e-2
+
+    def __post_init__(self) -> None:
+        bounds = (self.epsilon, self.epsilon_mean, self.epsilon_std, self.epsilon_gripper)
+        inits = (self.init_temperature, self.init_alpha_mean, self.init_alpha_std, self.init_alpha_gripper)
+        if min(bounds) <= 0.0 or min(inits) <= 0.0 or self.dual_learning_rate <= 0.0:
+            raise ValueError("MPO's KL bounds, initial dual values and dual learning rate must be positive")
+
+
+class MpoDuals(NamedTuple):
+    """Unconstrained dual variables (softplus gives the temperature and multipliers)."""
+
+    temperature: Array  # ()
+    alpha_mean: Array  # (ARM_DIMS,) or ()
+    alpha_std: Array  # (ARM_DIMS,) or ()
+    alpha_gripper: Array  # ()
+
+
+def _softplus_inverse(x: float) -> float:
+    """y with softplus(y) = x, written to stay finite for large x: x + log(1 - e^-x)."""
+    return float(x + np.log(-np.expm1(-x)))
+
+
+def _project(x: Array) -> Array:
+    return jax.nn.softplus(x) + MIN_DUAL
+
+
+def init_duals(config: MpoConfig) -> MpoDuals:
+    shape = (distributions.ARM_DIMS,) if config.per_dimension else ()
+    return MpoDuals(
+        temperature=jnp.asarray(_softplus_inverse(config.init_temperature), jnp.float32),
+        alpha_mean=jnp.full(shape, _softplus_inverse(config.init_alpha_mean), jnp.float32),
+        alpha_std=jnp.full(shape, _softplus_inverse(config.init_alpha_std), jnp.float32),
+        alpha_gripper=jnp.asarray(_softplus_inverse(config.init_alpha_gripper), jnp.float32),
+    )
+
+
+def temperature(duals: MpoDuals) -> Array:
+    return _project(duals.temperature)
+
+
+def _gaussian_log_prob(x: Array, mean: Array, std: Array) -> Array:
+    z = (x - mean) / std
+    return -0.5 * (z * z + 2.0 * jnp.log(std) + LOG_2PI)
+
+
+def decoupled_log_probs(online: Mapping[str, Array], target: Mapping[str, Array], actions: Array) -> Array:
+    """log N(a; mu_theta, sigma_k) + log N(a; mu_k, sigma_theta) + log Cat(g; l_theta), ``(B, N)``.
+
+    ``online`` / ``target``: distribution params ``(B, .)``; ``actions (B, N, 5)``.
+    """
+    on = {k: v[:, None] for k, v in online.items()}
+    tg = {k: v[:, None] for k, v in target.items()}
+    arm = actions[..., : distributions.ARM_DIMS]
+    mean_part = _gaussian_log_prob(arm, on["mean"], tg["std"])
+    std_part = _gaussian_log_prob(arm, tg["mean"], on["std"])
+    grip = actions[..., distributions.ARM_DIMS].astype(jnp.int32)
+    log_p = jax.nn.log_softmax(on["gripper_logits"], axis=-1)
+    grip_part = jnp.take_along_axis(log_p, grip[..., None], axis=-1)[..., 0]
+    return jnp.sum(mean_part + std_part, axis=-1) + grip_part
+
+
+def decoupled_kls(online: Mapping[str, Array], target: Mapping[str, Array]) -> tuple[Array, Array, Array]:
+    """(KL_mean, KL_std) per arm dimension ``(B, 4)`` and KL_gripper ``(B,)`` from the target."""
+    mu, sigma = online["mean"], online["std"]
+    mu_k, sigma_k = target["mean"], target["std"]
+    kl_mean = 0.5 * ((mu - mu_k) / sigma_k) ** 2
+    kl_std = jnp.log(sigma / sigma_k) + 0.5 * (sigma_k / sigma) ** 2 - 0.5
+    log_p_k = jax.nn.log_softmax(target["gripper_logits"], axis=-1)
+    log_p = jax.nn.log_softmax(online["gripper_logits"], axis=-1)
+    kl_gripper = jnp.sum(jnp.exp(log_p_k) * (log_p_k - log_p), axis=-1)
+    return kl_mean, kl_std, kl_gripper
+
+
+def mpo_loss(
+    online: Mapping[str, Array],
+    target: Mapping[str, Array],
+    prior_actions: Array,
+    q_prior: Array,
+    duals: MpoDuals,
+    config: MpoConfig,
+) -> tuple[Array, dict[str, Array]]:
+    """Policy + dual loss of one MPO step (E-step and constrained M-step), batch mean.
+
+    ``online``: the learning policy's params at the states ``(B, .)`` (gradients flow);
+    ``target``: pi_k's params (constants); ``prior_actions (B, N, 5)`` drawn from the
+    prior (pi_k, or its mixture with the teacher for R-MPO); ``q_prior (B, N)`` their
+    Q-values (constants); ``duals``: gradients flow into them through the dual terms.
+    """
+    target = jax.tree.map(jax.lax.stop_gradient, dict(target))
+    kl_mean, kl_std, kl_gripper = decoupled_kls(online, target)
+    if not config.per_dimension:
+        kl_mean, kl_std = jnp.sum(kl_mean, -1), jnp.sum(kl_std, -1)
+    f32 = jnp.float32
+    constraints = [
+        (kl_mean, rlax.LagrangePenalty(duals.alpha_mean, jnp.asarray(config.epsilon_mean, f32), config.per_dimension)),
+        (kl_std, rlax.LagrangePenalty(duals.alpha_std, jnp.asarray(config.epsilon_std, f32), config.per_dimension)),
+        (kl_gripper, rlax.LagrangePenalty(duals.alpha_gripper, jnp.asarray(config.epsilon_gripper, f32))),
+    ]
+    loss, out = rlax.mpo_loss(
+        sample_log_probs=decoupled_log_probs(online, target, prior_actions),
+        sample_q_values=jax.lax.stop_gradient(q_prior),
+        temperature_constraint=rlax.LagrangePenalty(duals.temperature, jnp.asarray(config.epsilon, f32)),
+        kl_constraints=constraints,
+        projection_operator=_project,
+        sample_axis=1,
+    )
+    weights = out.normalized_weights
+    n = weights.shape[1]
+    e_step_kl = jnp.sum(weights * jnp.log(jnp.maximum(weights * n, 1e-12)), axis=1)
+    metrics = {
+        "temperature": temperature(duals),
+        "e_step_kl": jnp.mean(e_step_kl),
+        "kl_mean": jnp.mean(jnp.sum(kl_mean, -1) if config.per_dimension else kl_mean),
+        "kl_std": jnp.mean(jnp.sum(kl_std, -1) if config.per_dimension else kl_std),
+        "kl_gripper": jnp.mean(kl_gripper),
+        "alpha_mean": jnp.mean(_project(duals.alpha_mean)),
+        "alpha_std": jnp.mean(_project(duals.alpha_std)),
+        "weights": weights * n,
+    }
+    return jnp.mean(loss), metrics
