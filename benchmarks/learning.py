@@ -21,8 +21,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-METHODS = ("bc", "crr", "crr-mixed", "awac", "dagger", "dagger-mixed", "r-crr", "r-crr-target")
-OFFLINE_FRACTION = {"bc": 1.0, "crr": 1.0, "dagger": 0.0}  # the rest: --offline-fraction
+METHODS = ("bc", "crr", "crr-mixed", "awac", "dagger", "dagger-mixed", "r-crr", "r-crr-target", "mpo", "r-mpo")
+OFFLINE_FRACTION = {"bc": 1.0, "crr": 1.0, "dagger": 0.0, "mpo": 0.0}  # the rest: --offline-fraction
 
 
 def run_one(kwargs: dict, out: str) -> dict:

@@ -58,6 +58,7 @@ def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path
     assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (4, 2, 2)
     assert result["gradient_steps"] == updates_due(200, 0.05)
     assert 0.0 <= result["success_ci95"][0] <= result["final_success"] <= result["success_ci95"][1] <= 1.0
+    assert result["final_sampled_ci95"][0] <= result["final_sampled_success"] <= result["final_sampled_ci95"][1]
     assert len(EpisodeStore(tmp_path / "run" / "online")) == 2
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in records if r["kind"] == "eval"]

@@ -24,15 +24,18 @@ def load_evals(run_dir: str | Path) -> list[dict]:
 
 
 def results_table(results: Iterable[dict], teacher: dict | None = None) -> str:
-    """A plain-text table: method, budget, offline fraction, success with CI, wall time."""
-    rows = [f"{'method':14s} {'budget':>6s} {'offline':>7s} {'success':>8s} {'95% CI':>13s} {'grad steps':>10s} {'wall s':>7s}"]
+    """A plain-text table: method, budget, offline fraction, success of the mode policy with
+    its CI, success of the sampled policy (the student as it acts online), wall time."""
+    rows = [f"{'method':14s} {'budget':>6s} {'offline':>7s} {'success':>8s} {'95% CI':>13s} {'sampled':>8s} "
+            f"{'grad steps':>10s} {'wall s':>7s}"]
     if teacher is not None:
         lo, hi = teacher["ci95"]
         rows.append(f"{'teacher':14s} {'':>6s} {'':>7s} {100 * teacher['success']:7.1f}% {100 * lo:5.1f}-{100 * hi:5.1f}%")
     for r in results:
         lo, hi = r["success_ci95"]
         rows.append(f"{r['method']:14s} {r['budget']:6d} {r['offline_fraction']:7.2f} {100 * r['final_success']:7.1f}% "
-                    f"{100 * lo:5.1f}-{100 * hi:5.1f}% {r['gradient_steps']:10d} {r['wall_seconds']:7.0f}")
+                    f"{100 * lo:5.1f}-{100 * hi:5.1f}% {100 * r['final_sampled_success']:7.1f}% "
+                    f"{r['gradient_steps']:10d} {r['wall_seconds']:7.0f}")
     return "\n".join(rows)
 
 
