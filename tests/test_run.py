@@ -89,6 +89,22 @@ def test_kl_constrained_methods_run_end_to_end_on_their_reward(tmp_path, monkeyp
     assert any("e_step_kl" in r for r in records if r["kind"] == "train")
 
 
+def test_without_teacher_data_the_statistics_follow_every_student_episode(tmp_path):
+    from robotime.data.normalization import ObsNormalizer
+    from robotime.run.loop import student_keys
+    from robotime.tasks.registry import make_env
+
+    config = tiny(tmp_path, method="dagger", budget=3, offline_fraction=0.0, updates_per_step=0.05)
+    train(config, tmp_path / "run", show_progress=False)
+    episodes = [ep for ep, _ in EpisodeStore(tmp_path / "run" / "online").episodes()]
+    keys = student_keys(make_env("ministack", "1").observation_space, "state")
+    expected = ObsNormalizer.from_episodes(episodes, keys)  # all three, not the first one's
+    stored = ObsNormalizer.load(tmp_path / "run" / "normalizer.json")
+    for k in expected.mean:
+        np.testing.assert_allclose(stored.mean[k], expected.mean[k], rtol=1e-5)
+        np.testing.assert_allclose(stored.std[k], expected.std[k], rtol=1e-5)
+
+
 def test_offline_methods_share_the_cached_dataset(tmp_path):
     bc = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=10),
                tmp_path / "bc", show_progress=False)

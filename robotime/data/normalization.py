@@ -2,8 +2,8 @@
 
 Positions in a tray span centimetres, so a policy's decisions hinge on millimetre
 differences of raw inputs; z-scoring each vector dimension with statistics of the
-first data a run has (the teacher dataset, or else the first student episode) makes
-them visible to the networks. Normalised values are clipped: a dimension that barely
+run's data (the teacher dataset, or else the student episodes so far) makes them
+visible to the networks. Normalised values are clipped: a dimension that barely
 moved in the teacher's data (an object's tilt) may move a lot in a student's. Images pass through unchanged (the encoder scales them).
 """
 

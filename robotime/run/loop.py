@@ -5,7 +5,8 @@ leaves in ``out``:
 
     config.json        the RunConfig
     online/            every student episode (an episode store), saved as it completes
-    normalizer.json    observation statistics (from the teacher data, or the first student episode)
+    normalizer.json    observation statistics: of the teacher data, fixed; in a run without
+                       teacher data, of all student episodes so far, refitted after each
     checkpoint.msgpack learner state at the last checkpoint, with progress.json
     metrics.jsonl      one JSON line per evaluation and per training report
     tb/                the same metrics for TensorBoard
@@ -134,9 +135,10 @@ class Run:
             return {k: obs[k] for k in self.keys}
         return self.normalizer(obs, self.keys)
 
-    def _fit_normalizer(self, episodes: list[dict]) -> None:
+    def _fit_normalizer(self, episodes: list[dict], refit: bool = False) -> None:
+        """Load the run's statistics, or (first time, or ``refit``) compute them from ``episodes``."""
         path = self.out / "normalizer.json"
-        if path.exists():
+        if path.exists() and not refit:
             self.normalizer = ObsNormalizer.load(path)
         elif episodes:
             self.normalizer = ObsNormalizer.from_episodes(episodes, self.keys)
@@ -211,7 +213,10 @@ class Run:
         for ep in online_eps:
             online.add_episode(ep)
 
-        self._fit_normalizer(offline_eps or online_eps[:1])
+        # Without teacher data the first student episodes are a near-random policy's, in which
+        # the objects hardly move: statistics follow all student episodes instead of freezing there.
+        running_stats = not offline_eps
+        self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
         learner = self._learner()
         state, progress = self._restore(learner)
         offline_phase = c.offline_updates if (m.schedule is not None or m.offline_only) else 0
@@ -275,8 +280,8 @@ class Run:
                                     slot=slot)
                 online_eps.append(ep)
                 online.add_episode(ep)
-                if self.normalizer is None:
-                    self._fit_normalizer(online_eps)
+                if running_stats:
+                    self._fit_normalizer(online_eps, refit=True)
                 progress.online_env_steps += len(ep["actions"])
                 train_until(updates_due(progress.online_env_steps, c.updates_per_step, offline_phase), task, bar)
                 bar.update(task, completed=len(online_eps), description=describe())
