@@ -44,6 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from d3rlpy_baseline import import_d3rlpy  # beside this script
 from robotime.agents import Learner, LearnerConfig
 
 CAMERA = (64, 64, 3)
@@ -61,7 +62,6 @@ CASES = (  # name, obs keys, batch, timed updates per repeat
     ("state_b256", STATE_KEYS, 256, 40),
     ("vision_b64", VISION_KEYS, 64, 4),
 )
-D3RLPY_VERSION = "2.8.1"
 D3RLPY_CASES = (  # name, batch, n_action_samples, timed updates per repeat
     ("crr_b256_n20", 256, 20, 40),
     ("crr_b256_n4", 256, 4, 40),
@@ -143,16 +143,6 @@ def measure(keys: tuple[str, ...], batch_size: int, updates: int, repeats: int, 
         "compile_s": round(compile_s, 2),
     }
 
-
-def import_d3rlpy() -> tuple[ModuleType | None, str | None]:
-    """d3rlpy and None, or None and why it cannot be used."""
-    try:
-        import d3rlpy
-    except ImportError as error:
-        return None, f"d3rlpy is not installed ({error}); see {Path(__file__).name}'s docstring"
-    if d3rlpy.__version__ != D3RLPY_VERSION:
-        return None, f"d3rlpy {d3rlpy.__version__} is installed; this benchmark compares with {D3RLPY_VERSION}"
-    return d3rlpy, None
 
 
 def cpu_threads() -> int:

@@ -33,13 +33,13 @@ from typing import Any, Callable
 
 import numpy as np
 
+from d3rlpy_baseline import import_d3rlpy  # beside this script
 from robotime.data.replay import MixedSampler, Replay
 from robotime.distributions import ACTION_DIMS, ARM_DIMS, GRIPPER_CLASSES
 
 TARGET = 2.3e6
 RESULT = Path(__file__).parent / "results" / "replay_speed.json"
 OBS_DIMS = {"proprio": 8, "objects": 36, "object_sizes": 9}  # ministack's state student keys
-D3RLPY_VERSION = "2.8.1"
 
 
 def state_episode(rng: np.random.Generator, length: int) -> dict[str, Any]:
@@ -75,16 +75,6 @@ def rate(sample: Callable[[], Any], batches: int, repeats: int, transitions_per_
         rates.append(batches * transitions_per_batch / (time.perf_counter() - start))
     return rates
 
-
-def import_d3rlpy() -> tuple[ModuleType | None, str | None]:
-    """d3rlpy and None, or None and why it cannot be used."""
-    try:
-        import d3rlpy
-    except ImportError as error:
-        return None, f"d3rlpy is not installed ({error}); see {Path(__file__).name}'s docstring"
-    if d3rlpy.__version__ != D3RLPY_VERSION:
-        return None, f"d3rlpy {d3rlpy.__version__} is installed; this benchmark compares with {D3RLPY_VERSION}"
-    return d3rlpy, None
 
 
 def d3rlpy_episode(d3rlpy: ModuleType, episode: dict[str, Any]) -> Any:
