@@ -14,42 +14,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
+from operator import itemgetter
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 METHODS = ("bc", "crr", "crr-mixed", "awac", "dagger", "dagger-mixed", "r-crr", "r-crr-target", "mpo", "r-mpo")
 OFFLINE_FRACTION = {"bc": 1.0, "crr": 1.0, "dagger": 0.0, "mpo": 0.0}  # the rest: --offline-fraction
-
-
-def run_one(kwargs: dict, out: str) -> dict:
-    from robotime.config import RunConfig
-    from robotime.run.loop import train
-
-    return train(RunConfig(**kwargs), out, show_progress=False)
-
-
-def summarise(results: list[dict]) -> dict:
-    from robotime.study.report import mean_and_spread
-
-    by_method: dict[str, list[dict]] = {}
-    for r in results:
-        by_method.setdefault(r["method"], []).append(r)
-    summary = {}
-    for method, rs in by_method.items():
-        mean, std = mean_and_spread([r["final_success"] for r in rs])
-        summary[method] = {"success_mean": mean, "success_std": std, "seeds": [r["seed"] for r in rs],
-                           "per_seed": [r["final_success"] for r in rs],
-                           "sampled_mean": mean_and_spread([r["final_sampled_success"] for r in rs])[0],
-                           "sampled_per_seed": [r["final_sampled_success"] for r in rs],
-                           "teacher_mean": mean_and_spread([r["teacher_success"] for r in rs])[0],
-                           "offline_fraction": rs[0]["offline_fraction"],
-                           "gradient_steps": rs[0]["gradient_steps"],
-                           "wall_seconds_mean": mean_and_spread([r["wall_seconds"] for r in rs])[0]}
-    return summary
 
 
 def plot(summary: dict, teacher: float, out: Path, title: str) -> None:
@@ -97,43 +69,32 @@ def main() -> None:
                   updates_per_step=args.updates_per_step, offline_updates=args.offline_updates,
                   batch_size=args.batch_size, eval_episodes=args.eval_episodes,
                   dataset_cache=str(out / "datasets"))
-    jobs = []
+    from robotime.config import RunConfig
+    from robotime.study.grid import GridPoint, run_points, summarise
+
+    points = []
     for method in args.methods:
         for seed in args.seeds:
             kwargs = {**common, "method": method, "seed": seed,
                       "offline_fraction": OFFLINE_FRACTION.get(method, args.offline_fraction)}
-            jobs.append((kwargs, str(out / "state" / f"{method}-s{seed}")))
+            points.append(GridPoint(RunConfig(**kwargs), out / "state" / f"{method}-s{seed}"))
     if args.vision_budget:
         for method in args.methods:
             kwargs = {**common, "method": method, "seed": 0, "obs_mode": "vision", "budget": args.vision_budget,
                       "offline_updates": 200, "updates_per_step": 0.05, "eval_episodes": 10,
                       "eval_every": args.vision_budget, "offline_eval_every": 200,
                       "offline_fraction": OFFLINE_FRACTION.get(method, args.offline_fraction)}
-            jobs.append((kwargs, str(out / "vision" / f"{method}-s0")))
-    # Collect each dataset once before the pool starts, so workers do not race for it.
-    from robotime.run.collect import collect_teacher_episodes
+            points.append(GridPoint(RunConfig(**kwargs), out / "vision" / f"{method}-s0"))
 
-    from robotime.config import RunConfig
-    from robotime.run.loop import dataset_name
+    def show(_: GridPoint, r: dict) -> None:
+        print(f"{r['obs_mode']:6s} {r['method']:13s} seed {r['seed']}: success {100 * r['final_success']:5.1f} % "
+              f"(sampled actions {100 * r['final_sampled_success']:.1f} %, teacher {100 * r['teacher_success']:.1f} %), "
+              f"{r['gradient_steps']} steps, {r['wall_seconds']:.0f} s", flush=True)
 
-    for kwargs, _ in jobs:
-        config = RunConfig(**kwargs)
-        if config.n_offline:
-            store_dir = Path(config.dataset_cache) / dataset_name(config)
-            collect_teacher_episodes(config.task, config.triplet, config.teacher, config.n_offline, store_dir,
-                                     seed=config.seed, obs_mode=config.obs_mode, image_size=config.image_size)
-    # spawn, not fork: a forked child inherits the parent's EGL context and JAX runtime and hangs
-    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [(kwargs, pool.submit(run_one, kwargs, run_out)) for kwargs, run_out in jobs]
-        results = []
-        for kwargs, fut in futures:
-            r = fut.result()
-            results.append(r)
-            print(f"{r['obs_mode']:6s} {r['method']:13s} seed {r['seed']}: success {100 * r['final_success']:5.1f} % "
-                  f"(sampled actions {100 * r['final_sampled_success']:.1f} %, teacher {100 * r['teacher_success']:.1f} %), {r['gradient_steps']} steps, {r['wall_seconds']:.0f} s",
-                  flush=True)
-    state = summarise([r for r in results if r["obs_mode"] == "state"])
-    vision = summarise([r for r in results if r["obs_mode"] == "vision"])
+    results = run_points(points, workers=args.workers, on_result=show)
+    by_method = itemgetter("method")
+    state = summarise([r for r in results if r["obs_mode"] == "state"], by_method)
+    vision = summarise([r for r in results if r["obs_mode"] == "vision"], by_method)
     teacher = next(iter(state.values()))["teacher_mean"] if state else 0.0
     print(f"\nministack triplet {args.triplet}, {args.teacher} teacher ({100 * teacher:.1f} %), budget {args.budget}, "
           f"seeds {args.seeds}")

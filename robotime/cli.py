@@ -86,13 +86,15 @@ def _export_minari(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_run_config_args(p: argparse.ArgumentParser) -> None:
+def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
     """One option per RunConfig field (``--offline-fraction`` for ``offline_fraction``)."""
     import dataclasses
 
     from robotime.config import RunConfig
 
     for f in dataclasses.fields(RunConfig):
+        if f.name in skip:
+            continue
         flag = "--" + f.name.replace("_", "-")
         if f.name == "hidden":
             p.add_argument(flag, type=lambda v: tuple(int(x) for x in v.split(",")), help="layer sizes, e.g. 256,256")
@@ -102,13 +104,20 @@ def _add_run_config_args(p: argparse.ArgumentParser) -> None:
             p.add_argument(flag, type=type(f.default), help=f"default {f.default}")
 
 
-def _run_config(args: argparse.Namespace):
+def _given_config_fields(args: argparse.Namespace) -> dict:
+    """The RunConfig fields given on the command line."""
     import dataclasses
 
     from robotime.config import RunConfig
 
-    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(RunConfig) if getattr(args, f.name) is not None}
-    return RunConfig(**given)
+    return {f.name: getattr(args, f.name) for f in dataclasses.fields(RunConfig)
+            if getattr(args, f.name, None) is not None}
+
+
+def _run_config(args: argparse.Namespace):
+    from robotime.config import RunConfig
+
+    return RunConfig(**_given_config_fields(args))
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -121,6 +130,39 @@ def _train(args: argparse.Namespace) -> int:
           f"vs teacher {100 * result['teacher_success']:.1f} %; {result['episodes_used']} episodes "
           f"({result['offline_episodes']} teacher, {result['online_episodes']} student), "
           f"{result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s; results in {args.out}")
+    return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    from robotime.config import RunConfig
+    from robotime.study.grid import SWEEPABLE, make_grid, run_points, write_report
+
+    args.sweep = args.sweep.replace("-", "_")
+    if args.sweep not in SWEEPABLE:
+        raise ValueError(f"--sweep must be one of {SWEEPABLE}; got {args.sweep!r}")
+    kind = type(getattr(RunConfig(), args.sweep) or 0.0)
+    values = [kind(v) for v in args.values]
+    points = make_grid(_given_config_fields(args), args.methods, args.sweep, values, args.seeds, args.out)
+    done = iter(range(1, len(points) + 1))
+
+    def show(point, r: dict) -> None:
+        print(f"[{next(done)}/{len(points)} new] {r['method']} {args.sweep}={getattr(point.config, args.sweep)} "
+              f"seed {r['seed']}: success {100 * r['final_success']:.1f} % (teacher {100 * r['teacher_success']:.1f} %), "
+              f"{r['wall_seconds']:.0f} s", flush=True)
+
+    run_points(points, workers=args.workers, on_result=show)
+    print(write_report(args.out))
+    print(f"wrote {Path(args.out) / 'table.txt'} and {Path(args.out) / f'success_vs_{args.sweep}.png'}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from robotime.study.grid import load_study, write_report
+
+    print(write_report(args.directory))
+    study, results = load_study(args.directory)
+    print(f"{len(results)} finished runs; wrote table.txt, summary.json and success_vs_{study['param']}.png "
+          f"in {args.directory}")
     return 0
 
 
@@ -147,6 +189,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_demo)
+
+    p = sub.add_parser("study", help="a grid of runs over methods, one swept setting and seeds (resumes)")
+    p.add_argument("--sweep", required=True, help="the swept RunConfig field: beta, budget, offline_fraction, "
+                   "offline_batch_fraction, eta or updates_per_step")
+    p.add_argument("--values", nargs="+", required=True, help="the swept values")
+    p.add_argument("--methods", nargs="+", required=True)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--workers", type=int, default=1, help="runs in parallel (processes)")
+    p.add_argument("--out", required=True, help="study directory")
+    _add_run_config_args(p, skip=("method", "seed"))
+    p.set_defaults(func=_study)
+
+    p = sub.add_parser("report", help="regenerate a study's table and figure from its stored results")
+    p.add_argument("directory", help="study directory")
+    p.set_defaults(func=_report)
 
     p = sub.add_parser("teacher-eval", help="success rate of a teacher per triplet, with 95 %% CIs")
     _add_task_args(p, triplet_all=True)

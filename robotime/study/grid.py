@@ -1,0 +1,199 @@
+"""Studies: grids of budgeted runs (method x one swept setting x seed).
+
+A study directory holds one ordinary run directory per grid point,
+``<out>/<method>/<param>=<value>/s<seed>``, so every point can be inspected, resumed
+or re-run with ``robotime train``. Running a study again skips the finished points
+(their ``result.json`` exists) and resumes the unfinished ones; tables and figures are
+computed from the stored results alone (``robotime report``), never from memory.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+from robotime.config import ConfigError, RunConfig
+from robotime.study.report import load_result, mean_and_spread
+
+SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "updates_per_step")
+STUDY_FILE = "study.json"
+
+
+@dataclass(frozen=True)
+class GridPoint:
+    """One run of a study: its config and its run directory."""
+
+    config: RunConfig
+    out: Path
+
+
+def _point_dir(out: Path, method: str, param: str, value: Any, seed: int) -> Path:
+    return out / method / f"{param}={value}" / f"s{seed}"
+
+
+def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: Sequence[Any],
+              seeds: Sequence[int], out: str | Path) -> list[GridPoint]:
+    """Every (method, value, seed) point as a validated RunConfig; ``base`` holds the
+    settings shared by all points. Writes ``study.json`` describing the grid."""
+    if param not in SWEEPABLE:
+        raise ConfigError(f"a study sweeps one of {SWEEPABLE}; got {param!r}")
+    if param in base or "method" in base or "seed" in base:
+        raise ConfigError(f"the base settings must not fix the swept {param!r}, the method or the seed")
+    if not methods or not values or not seeds:
+        raise ConfigError("a study needs at least one method, one value and one seed")
+    out = Path(out)
+    points = [GridPoint(RunConfig(**base, method=m, seed=s, **{param: v}), _point_dir(out, m, param, v, s))
+              for m in methods for v in values for s in seeds]
+    out.mkdir(parents=True, exist_ok=True)
+    study = {"param": param, "values": list(values), "methods": list(methods), "seeds": list(seeds), "base": base}
+    (out / STUDY_FILE).write_text(json.dumps(study, indent=2))
+    return points
+
+
+def collect_datasets(configs: Iterable[RunConfig]) -> None:
+    """Collect (or complete) each teacher dataset the configs need, once, before runs start,
+    so that parallel runs never race to collect the same cache."""
+    from robotime.run.collect import collect_teacher_episodes
+    from robotime.run.loop import dataset_name
+
+    seen: set[Path] = set()
+    for c in configs:
+        store_dir = Path(c.dataset_cache) / dataset_name(c)
+        if c.n_offline and store_dir not in seen:
+            seen.add(store_dir)
+            collect_teacher_episodes(c.task, c.triplet, c.teacher, c.n_offline, store_dir, seed=c.seed,
+                                     obs_mode=c.obs_mode, image_size=c.image_size)
+
+
+def _train_quietly(config: RunConfig, out: str) -> dict:
+    from robotime.run.loop import train
+
+    return train(config, out, show_progress=False)
+
+
+def run_points(points: Sequence[GridPoint], workers: int = 1,
+               on_result: Callable[[GridPoint, dict], None] | None = None) -> list[dict]:
+    """Run every unfinished point (``workers`` processes), return all results in grid order.
+    Finished points are loaded, not re-run; interrupted ones resume from their directory."""
+    collect_datasets(p.config for p in points)
+    results: dict[int, dict] = {}
+    todo = []
+    for i, p in enumerate(points):
+        if (p.out / "result.json").exists():
+            results[i] = load_result(p.out)
+        else:
+            todo.append(i)
+    # spawn, not fork: a forked child inherits the parent's EGL context and JAX runtime and hangs
+    with ProcessPoolExecutor(max(1, workers), mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {i: pool.submit(_train_quietly, points[i].config, str(points[i].out)) for i in todo}
+        for i, fut in futures.items():
+            results[i] = fut.result()
+            if on_result is not None:
+                on_result(points[i], results[i])
+    return [results[i] for i in range(len(points))]
+
+
+def load_study(out: str | Path) -> tuple[dict, list[dict]]:
+    """The study's description and the results of its finished points, each with the
+    swept value under ``"value"`` (read from the point's stored config)."""
+    out = Path(out)
+    path = out / STUDY_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist: {out} is not a study directory (make one with "
+                                "'robotime study')")
+    study = json.loads(path.read_text())
+    param, results = study["param"], []
+    for method in study["methods"]:
+        for value in study["values"]:
+            for seed in study["seeds"]:
+                run_dir = _point_dir(out, method, param, value, seed)
+                if (run_dir / "result.json").exists():
+                    config = RunConfig.load(run_dir / "config.json")
+                    results.append({**load_result(run_dir), "value": getattr(config, param)})
+    return study, results
+
+
+def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, dict]:
+    """Mean and standard deviation over seeds of the mode and sampled success, per ``key(result)``."""
+    groups: dict[Any, list[dict]] = {}
+    for r in results:
+        groups.setdefault(key(r), []).append(r)
+    summary = {}
+    for k, rs in groups.items():
+        mean, std = mean_and_spread([r["final_success"] for r in rs])
+        summary[k] = {"success_mean": mean, "success_std": std, "seeds": [r["seed"] for r in rs],
+                      "per_seed": [r["final_success"] for r in rs],
+                      "sampled_mean": mean_and_spread([r["final_sampled_success"] for r in rs])[0],
+                      "teacher_mean": mean_and_spread([r["teacher_success"] for r in rs])[0],
+                      "offline_fraction": rs[0]["offline_fraction"], "gradient_steps": rs[0]["gradient_steps"],
+                      "wall_seconds_mean": mean_and_spread([r["wall_seconds"] for r in rs])[0]}
+    return summary
+
+
+def sweep_table(study: dict, results: list[dict]) -> str:
+    """Rows: methods; columns: the swept values; cells: mean ± sd of the mode policy's
+    success over the finished seeds (with the seed count), then the teacher."""
+    param, values = study["param"], study["values"]
+    summary = summarise(results, lambda r: (r["method"], r["value"]))
+    header = f"{'method':14s}" + "".join(f"{param + '=' + str(v):>18s}" for v in values)
+    rows = [header]
+    for method in study["methods"]:
+        cells = []
+        for v in values:
+            s = summary.get((method, v))
+            cells.append(f"{'-':>18s}" if s is None else
+                         f"{100 * s['success_mean']:7.1f} ± {100 * s['success_std']:4.1f}%"
+                         f" ({len(s['seeds'])})".rjust(18))
+        rows.append(f"{method:14s}" + "".join(cells))
+    if results:
+        teacher = mean_and_spread([r["teacher_success"] for r in results])[0]
+        rows.append(f"{'teacher':14s}{100 * teacher:>16.1f}% (same evaluation seeds)")
+    return "\n".join(rows)
+
+
+def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
+    """Success (mode policy, mean ± sd over seeds) against the swept value, one line per
+    method, with the teacher as a dashed line: the paper's figure 5 style."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    param = study["param"]
+    summary = summarise(results, lambda r: (r["method"], r["value"]))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method in study["methods"]:
+        xs = [v for v in study["values"] if (method, v) in summary]
+        ax.errorbar(xs, [summary[(method, v)]["success_mean"] for v in xs],
+                    yerr=[summary[(method, v)]["success_std"] for v in xs], marker="o", capsize=3, label=method)
+    if results:
+        ax.axhline(mean_and_spread([r["teacher_success"] for r in results])[0], color="k", linestyle="--",
+                   label="teacher")
+    base = study["base"]
+    ax.set_xlabel(param)
+    ax.set_ylabel("success of the mode policy (mean ± sd over seeds)")
+    ax.set_ylim(0, 1)
+    ax.set_title(f"{base.get('task', 'ministack')} triplet {base.get('triplet', '1')}, "
+                 f"{base.get('teacher', 'generalization')} teacher")
+    ax.legend()
+    fig.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def write_report(out: str | Path) -> str:
+    """Regenerate ``table.txt``, ``summary.json`` and ``success_vs_<param>.png`` of a study
+    from its stored results; returns the table."""
+    out = Path(out)
+    study, results = load_study(out)
+    table = sweep_table(study, results)
+    (out / "table.txt").write_text(table + "\n")
+    summary = summarise(results, lambda r: f"{r['method']} {study['param']}={r['value']}")
+    (out / "summary.json").write_text(json.dumps({"study": study, "summary": summary}, indent=2))
+    plot_sweep(study, results, out / f"success_vs_{study['param']}.png")
+    return table

@@ -1,0 +1,61 @@
+"""Studies: a grid of runs through ``robotime study``, resumable, reported from stored results."""
+
+import json
+
+import pytest
+
+from robotime.cli import main
+from robotime.config import ConfigError
+from robotime.study.grid import load_study, make_grid, sweep_table
+
+TINY_ARGS = ["--task", "ministack", "--triplet", "2", "--budget", "2", "--offline-fraction", "0.5",
+             "--hidden", "16,16", "--batch-size", "8", "--num-samples", "2", "--eval-episodes", "1",
+             "--eval-episodes-during", "1", "--offline-updates", "2", "--updates-per-step", "0.01"]
+
+
+def test_a_beta_study_runs_every_point_once_and_reports_from_disk(tmp_path, capsys):
+    out = tmp_path / "beta"
+    args = ["study", "--sweep", "beta", "--values", "0", "1", "--methods", "r-crr", "--seeds", "0",
+            "--out", str(out), "--dataset-cache", str(tmp_path / "datasets"), *TINY_ARGS]
+    assert main(args) == 0
+    first = capsys.readouterr().out
+    assert first.count("[") >= 2 and "beta=0.0" in first and "beta=1.0" in first
+    configs = sorted(out.glob("r-crr/beta=*/s0/config.json"))
+    assert [json.loads(p.read_text())["beta"] for p in configs] == [0.0, 1.0]
+    stamps = {p: p.with_name("result.json").stat().st_mtime_ns for p in configs}
+
+    assert main(args) == 0  # finished points are loaded, not re-run
+    assert "new]" not in capsys.readouterr().out.split("method")[0]
+    assert all(p.with_name("result.json").stat().st_mtime_ns == t for p, t in stamps.items())
+
+    (out / "table.txt").unlink()
+    assert main(["report", str(out)]) == 0
+    table = (out / "table.txt").read_text()
+    assert "beta=0.0" in table and "beta=1.0" in table and "r-crr" in table and "teacher" in table
+    assert (out / "success_vs_beta.png").stat().st_size > 0
+    study, results = load_study(out)
+    assert sorted(r["value"] for r in results) == [0.0, 1.0]
+
+
+def test_unfinished_points_show_as_missing(tmp_path):
+    points = make_grid({"budget": 2, "dataset_cache": str(tmp_path / "d")}, ["r-crr", "r-mpo"], "beta",
+                       [0.1], [0, 1], tmp_path / "s")
+    assert len(points) == 4 and len({p.out for p in points}) == 4
+    study, results = load_study(tmp_path / "s")
+    assert results == []
+    assert sweep_table(study, results).splitlines()[1].split()[1] == "-"
+
+
+@pytest.mark.parametrize("base, param, error", [
+    ({}, "hidden", "sweeps one of"),
+    ({"beta": 0.5}, "beta", "must not fix"),
+    ({"method": "bc"}, "beta", "must not fix"),
+])
+def test_bad_grids_are_refused(tmp_path, base, param, error):
+    with pytest.raises(ConfigError, match=error):
+        make_grid(base, ["r-crr"], param, [0.1], [0], tmp_path)
+
+
+def test_report_of_a_directory_that_is_no_study_says_so(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "not a study directory" in capsys.readouterr().err
