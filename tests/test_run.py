@@ -63,6 +63,10 @@ def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in records if r["kind"] == "eval"]
     assert [e["episodes_used"] for e in evals] == [4]  # the end; budget reached before the next eval point
+    stored = [ep for ep, _ in EpisodeStore(tmp_path / "run" / "online").episodes()]
+    logged = [r for r in records if r["kind"] == "episode"]
+    assert [r["episodes_used"] for r in logged] == [3, 4]
+    assert [r["shaped_return"] for r in logged] == pytest.approx([float(ep["shaped_rewards"].sum()) for ep in stored])
     assert json.loads((tmp_path / "run" / "result.json").read_text()) == result
     assert list((tmp_path / "run" / "tb").iterdir())
     # the same config on the same directory returns the stored result without spending anything

@@ -280,6 +280,7 @@ class Run:
                                     slot=slot)
                 online_eps.append(ep)
                 online.add_episode(ep)
+                recorder.episode(progress.gradient_steps, n_used(), ep)
                 if running_stats:
                     self._fit_normalizer(online_eps, refit=True)
                 progress.online_env_steps += len(ep["actions"])
@@ -367,6 +368,14 @@ class _Recorder:
         self.event({"kind": "train", "gradient_steps": step, "episodes_used": used, **scalars})
         for k, v in scalars.items():
             self.writer.add_scalar(f"train/{k}", v, step)
+
+    def episode(self, step: int, used: int, episode: dict[str, Any]) -> None:
+        """One student episode as it entered the replay: success, sparse and shaped return."""
+        record = {"success": episode_success(episode), "return": float(np.sum(episode["rewards"])),
+                  "shaped_return": float(np.sum(episode["shaped_rewards"]))}
+        self.event({"kind": "episode", "gradient_steps": step, "episodes_used": used, **record})
+        for k in ("return", "shaped_return"):
+            self.writer.add_scalar(f"student/{k}", record[k], used)
 
     def eval(self, step: int, used: int, online: int, result: EvalResult) -> None:
         self.event({"kind": "eval", "gradient_steps": step, "episodes_used": used, "online_episodes": online,
