@@ -37,21 +37,37 @@ class EvalResult:
                 "any_step_success": self.any_step_success, "episodes": self.episodes}
 
 
+def eval_seed(seed: int, episode: int) -> int:
+    """The reset seed of evaluation episode ``episode`` under evaluation seed ``seed``."""
+    return EVAL_SEED_OFFSET + seed * 100_003 + episode
+
+
+def episode_outcome(env: gym.Env, policy: Policy, reset_seed: int) -> tuple[bool, bool]:
+    """One episode: (success at the final step, success at any step)."""
+    obs, _ = env.reset(seed=reset_seed)
+    done, hit, info = False, False, {}
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        hit |= bool(info["success"])
+        done = terminated or truncated
+    return bool(info["success"]), hit
+
+
+def summarise_outcomes(outcomes: list[tuple[bool, bool]]) -> EvalResult:
+    """Success (final step) with its Wilson interval, and success at any step."""
+    k = sum(final for final, _ in outcomes)
+    n = len(outcomes)
+    return EvalResult(k / n, wilson_interval(k, n), float(np.mean([hit for _, hit in outcomes])), n)
+
+
 def evaluate(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
              description: str = "evaluate", show_progress: bool = True) -> EvalResult:
     """Run ``episodes`` episodes; success = sparse reward 1 at the final step."""
-    final, anywhere = [], []
+    outcomes: list[tuple[bool, bool]] = []
     with progress_bar(show_progress) as bar:
         task = bar.add_task(description, total=episodes)
         for ep in range(episodes):
-            obs, _ = env.reset(seed=EVAL_SEED_OFFSET + seed * 100_003 + ep)
-            done, hit, info = False, False, {}
-            while not done:
-                obs, _, terminated, truncated, info = env.step(policy(obs))
-                hit |= bool(info["success"])
-                done = terminated or truncated
-            final.append(bool(info["success"]))
-            anywhere.append(hit)
-            bar.update(task, advance=1, description=f"{description} success {np.mean(final):.2f}")
-    k = int(np.sum(final))
-    return EvalResult(k / episodes, wilson_interval(k, episodes), float(np.mean(anywhere)), episodes)
+            outcomes.append(episode_outcome(env, policy, eval_seed(seed, ep)))
+            success = np.mean([final for final, _ in outcomes])
+            bar.update(task, advance=1, description=f"{description} success {success:.2f}")
+    return summarise_outcomes(outcomes)
