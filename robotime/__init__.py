@@ -6,3 +6,5 @@ __version__ = "0.1.0"
 
 if "robotime/MiniStack-v0" not in gym.registry:
     gym.register(id="robotime/MiniStack-v0", entry_point="robotime.tasks.ministack.env:MiniStackEnv")
+if "robotime/RGBStacking-v0" not in gym.registry:
+    gym.register(id="robotime/RGBStacking-v0", entry_point="robotime.tasks.rgb_stacking.env:RGBStackingEnv")
