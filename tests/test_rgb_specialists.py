@@ -134,8 +134,10 @@ def test_registry_makes_the_specialist_and_keeps_ministack(monkeypatch):
     monkeypatch.setenv(ENV_VAR, str(SHARED))
     teacher = make_teacher("rgb-stacking", "mastery", "2")
     assert isinstance(teacher, SpecialistTeacher) and teacher.path.name == "rgb_test_triplet2"
-    with pytest.raises(ValueError, match="generalization"):
-        make_teacher("rgb-stacking", "generalization", "2")
+    for triplet in ("2", "train"):  # the generalization teacher is triplet 5's specialist everywhere
+        assert make_teacher("rgb-stacking", "generalization", triplet).path.name == "rgb_test_triplet5"
+    with pytest.raises(ValueError, match="no released RGB-stacking specialist for triplet 'train'"):
+        make_teacher("rgb-stacking", "mastery", "train")
     assert make_teacher("ministack", "mastery", "1").name == "mastery"
 
 

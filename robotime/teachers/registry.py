@@ -9,19 +9,19 @@ from robotime.teachers.rgb_stacking_specialists import SpecialistTeacher
 from robotime.teachers.scripted import ScriptedTeacher
 
 TEACHER_NAMES = ("mastery", "generalization")
+# RGB-stacking's generalization teacher: one released specialist applied to every
+# triplet (as the paper's teacher is one policy for all). Triplet 5's stacks 87 % of its
+# own episodes and far fewer of triplets 1-3 (benchmarks/rgb_teacher_fidelity.py).
+RGB_GENERALIZATION_SPECIALIST = "5"
 
 
 def make_teacher(task: str, name: str, triplet: str) -> Teacher:
     """The named teacher for a task and triplet: on rgb-stacking the mastery teacher is
-    DeepMind's released specialist of the triplet; on ministack both are scripted."""
+    DeepMind's released specialist of the triplet and the generalization teacher the
+    specialist of triplet 5 on every triplet; on ministack both are scripted."""
     if name not in TEACHER_NAMES:
         raise ValueError(f"unknown teacher {name!r}; choose one of {TEACHER_NAMES}")
     if task == "rgb-stacking":
-        if name == "generalization":
-            raise ValueError(
-                "the generalization teacher for rgb-stacking is not available yet; "
-                "use teacher 'mastery' (the released specialist of the triplet)"
-            )
-        return SpecialistTeacher(triplet)
+        return SpecialistTeacher(RGB_GENERALIZATION_SPECIALIST if name == "generalization" else triplet)
     _check_task(task)
     return ScriptedTeacher(name)
