@@ -16,19 +16,42 @@ def _add_task_args(p: argparse.ArgumentParser, triplet_all: bool = False) -> Non
     p.add_argument("--seed", type=int, default=0)
 
 
-def _teacher_eval(args: argparse.Namespace) -> int:
-    from robotime.run.evaluate import evaluate
-    from robotime.tasks.registry import make_env, test_triplets
+def teacher_policy(task: str, teacher: str, triplet: str):
+    """A state environment and the teacher's mode action on it (picklable by name)."""
+    from robotime.tasks.registry import make_env
     from robotime.teachers.base import batch_obs
     from robotime.teachers.registry import make_teacher
+
+    act = make_teacher(task, teacher, triplet)
+    return make_env(task, triplet, obs_mode="state"), lambda o: act(batch_obs(o)).mode()[0]
+
+
+def _teacher_eval(args: argparse.Namespace) -> int:
+    from functools import partial
+
+    from robotime.progress import progress_bar
+    from robotime.run.evaluate import eval_seed, evaluate, outcomes_in_parallel, summarise_outcomes
+    from robotime.tasks.registry import test_triplets
 
     triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
     per_triplet = {}
     for triplet in triplets:
-        env = make_env(args.task, triplet, obs_mode="state")
-        teacher = make_teacher(args.task, args.teacher, triplet)
-        result = evaluate(env, lambda o: teacher(batch_obs(o)).mode()[0], args.episodes, seed=args.seed,
-                          description=f"{args.teacher} on triplet {triplet}", show_progress=not args.quiet)
+        description = f"{args.teacher} on triplet {triplet}"
+        if args.workers > 1:
+            seeds = [eval_seed(args.seed, ep) for ep in range(args.episodes)]
+            factory = partial(teacher_policy, args.task, args.teacher, triplet)
+            outcomes = []
+            with progress_bar(not args.quiet) as bar:
+                task = bar.add_task(description, total=args.episodes)
+                for _, final, hit in outcomes_in_parallel(factory, seeds, args.workers):
+                    outcomes.append((final, hit))
+                    bar.update(task, advance=1, description=f"{description} success "
+                               f"{np.mean([f for f, _ in outcomes]):.2f}")
+            result = summarise_outcomes(outcomes)
+        else:
+            env, policy = teacher_policy(args.task, args.teacher, triplet)
+            result = evaluate(env, policy, args.episodes, seed=args.seed, description=description,
+                              show_progress=not args.quiet)
         per_triplet[triplet] = result.as_dict()
         lo, hi = result.ci95
         print(f"triplet {triplet}: success {100 * result.success:5.1f} %  (95 % CI {100 * lo:.1f}-{100 * hi:.1f}, "
@@ -209,6 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_task_args(p, triplet_all=True)
     p.add_argument("--teacher", required=True, help="mastery or generalization")
     p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
     p.add_argument("--json", help="write the results to this JSON file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_teacher_eval)

@@ -25,6 +25,16 @@ def test_teacher_eval_writes_the_documented_json(tmp_path, capsys):
     assert "triplet 4: success" in capsys.readouterr().out
 
 
+def test_teacher_eval_in_parallel_scores_the_same_episodes(tmp_path):
+    results = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"w{workers}.json"
+        assert main(["teacher-eval", "--teacher", "generalization", "--triplet", "2", "--episodes", "6",
+                     "--workers", workers, "--json", str(out), "--quiet"]) == 0
+        results.append(json.loads(out.read_text())["per_triplet"]["2"])
+    assert results[0] == results[1]
+
+
 def test_bad_arguments_are_reported_not_raised(capsys):
     assert main(["teacher-eval", "--teacher", "expert", "--triplet", "1", "--episodes", "1", "--quiet"]) == 2
     assert "unknown teacher 'expert'" in capsys.readouterr().err

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable, Iterator, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -71,3 +73,26 @@ def evaluate(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
             success = np.mean([final for final, _ in outcomes])
             bar.update(task, advance=1, description=f"{description} success {success:.2f}")
     return summarise_outcomes(outcomes)
+
+
+_worker: dict[str, Any] = {}
+
+
+def _init_worker(factory: Callable[[], tuple[gym.Env, Policy]]) -> None:
+    _worker["env"], _worker["policy"] = factory()
+
+
+def _worker_episode(reset_seed: int) -> tuple[int, bool, bool]:
+    return (reset_seed, *episode_outcome(_worker["env"], _worker["policy"], reset_seed))
+
+
+def outcomes_in_parallel(factory: Callable[[], tuple[gym.Env, Policy]], reset_seeds: Sequence[int],
+                         workers: int) -> Iterator[tuple[int, bool, bool]]:
+    """(reset seed, success at the final step, success at any step) of one episode per
+    seed, in seed order, from ``workers`` processes that each build their environment
+    and policy once with ``factory`` (a picklable callable, e.g. a ``functools.partial``
+    of a module-level function)."""
+    # spawn, not fork: a forked child inherits the parent's EGL context and JAX runtime and hangs
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+                             initargs=(factory,)) as pool:
+        yield from pool.map(_worker_episode, reset_seeds)
