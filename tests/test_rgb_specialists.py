@@ -18,7 +18,8 @@ from robotime.teachers.rgb_stacking_specialists import (
 from robotime.teachers.savedmodel import Function, SavedModelError, read_functions
 from tf_graph import GraphInterpreter
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "teachers" / "rgb_stacking_mpo_state"
+BESIDE_PROJECT = Path(__file__).resolve().parents[1].parent / "shared" / "teachers" / "rgb_stacking_mpo_state"
+SHARED = resolve_directory()  # $ROBOTIME_RGB_TEACHERS, else the folder beside the project
 pytestmark = pytest.mark.skipif(
     not (SHARED / "rgb_test_triplet1" / "saved_model.pb").is_file(),
     reason=f"the released RGB-stacking specialists are not in {SHARED} (see robotime/teachers/rgb_stacking_specialists.py)",
@@ -143,7 +144,7 @@ def test_registry_makes_the_specialist_and_keeps_ministack(monkeypatch):
 
 def test_directory_resolution(monkeypatch, tmp_path):
     monkeypatch.delenv(ENV_VAR, raising=False)
-    assert resolve_directory() == SHARED
+    assert resolve_directory() == BESIDE_PROJECT
     monkeypatch.setenv(ENV_VAR, str(tmp_path))
     assert resolve_directory() == tmp_path
     assert resolve_directory(SHARED) == SHARED
