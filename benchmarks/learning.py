@@ -1,4 +1,4 @@
-"""Learning benchmark: every method at one budget on ministack, several seeds.
+"""Learning benchmark: every method at one budget on a task (ministack by default), several seeds.
 
 Offline-only methods (BC, CRR) spend the budget on teacher episodes, DAgger on
 student episodes, and the mixed methods split it by ``--offline-fraction``. Each run
@@ -50,6 +50,7 @@ def plot(summary: dict, teacher: float, out: Path, title: str) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="ministack", help="ministack or rgb-stacking")
     parser.add_argument("--triplet", default="2")
     parser.add_argument("--teacher", default="generalization")
     parser.add_argument("--budget", type=int, default=300)
@@ -65,7 +66,7 @@ def main() -> None:
     parser.add_argument("--out", default="benchmarks/results/learning")
     args = parser.parse_args()
     out = Path(args.out)
-    common = dict(task="ministack", triplet=args.triplet, teacher=args.teacher, budget=args.budget,
+    common = dict(task=args.task, triplet=args.triplet, teacher=args.teacher, budget=args.budget,
                   updates_per_step=args.updates_per_step, offline_updates=args.offline_updates,
                   batch_size=args.batch_size, eval_episodes=args.eval_episodes,
                   dataset_cache=str(out / "datasets"))
@@ -81,7 +82,8 @@ def main() -> None:
     if args.vision_budget:
         for method in args.methods:
             kwargs = {**common, "method": method, "seed": 0, "obs_mode": "vision", "budget": args.vision_budget,
-                      "offline_updates": 200, "updates_per_step": 0.05, "eval_episodes": 10,
+                      "offline_updates": min(200, args.offline_updates), "updates_per_step": 0.05,
+                      "eval_episodes": min(10, args.eval_episodes),
                       "eval_every": args.vision_budget, "offline_eval_every": 200,
                       "offline_fraction": OFFLINE_FRACTION.get(method, args.offline_fraction)}
             points.append(GridPoint(RunConfig(**kwargs), out / "vision" / f"{method}-s0"))
@@ -96,7 +98,7 @@ def main() -> None:
     state = summarise([r for r in results if r["obs_mode"] == "state"], by_method)
     vision = summarise([r for r in results if r["obs_mode"] == "vision"], by_method)
     teacher = next(iter(state.values()))["teacher_mean"] if state else 0.0
-    print(f"\nministack triplet {args.triplet}, {args.teacher} teacher ({100 * teacher:.1f} %), budget {args.budget}, "
+    print(f"\n{args.task} triplet {args.triplet}, {args.teacher} teacher ({100 * teacher:.1f} %), budget {args.budget}, "
           f"seeds {args.seeds}")
     for method, s in state.items():
         print(f"  {method:13s} offline {s['offline_fraction']:.2f}: {100 * s['success_mean']:5.1f} ± "
@@ -120,7 +122,7 @@ def main() -> None:
                                                    "vision": vision, "checks": checks}, indent=2))
     if state:
         plot(state, teacher, out / "success_by_method.png",
-             f"ministack triplet {args.triplet}, {args.teacher} teacher, budget {args.budget}")
+             f"{args.task} triplet {args.triplet}, {args.teacher} teacher, budget {args.budget}")
     print(f"wrote {out / 'summary.json'}")
 
 
