@@ -5,8 +5,10 @@ seeds, split over ``--workers`` processes (one environment and teacher each). Ep
 success is the released benchmark's: sparse reward 1 at the final step; success at any
 step is reported too. The mastery teacher is DeepMind's released specialist of the
 triplet (published: 77.7 / 47.4 / 83.5 / 79.9 / 89.5 %); the paper's generalization
-teacher reached 36.5 / 41.1 / 44.7 / 81.5 / 90.4 %. Every episode's outcome is stored,
-so a run that is stopped resumes where it was.
+teacher reached 36.5 / 41.1 / 44.7 / 81.5 / 90.4 %; robotime's is triplet 5's specialist
+on every triplet. Every episode's outcome is stored per policy, triplet and seed, so a
+stopped run resumes where it was and teachers that are the same policy on a triplet
+share their episodes.
 
     python benchmarks/rgb_teacher_fidelity.py --teacher mastery --episodes 100 --workers 2
 """
@@ -15,9 +17,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -28,51 +29,52 @@ PUBLISHED = {"mastery": {"1": 0.777, "2": 0.474, "3": 0.835, "4": 0.799, "5": 0.
 PUBLISHED_SOURCE = {"mastery": "released specialists (rgb_stacking README, 1000 episodes x 2 seeds)",
                     "generalization": "the paper's generalization teacher (table 2)"}
 
-_worker: dict = {}
+def policy_id(teacher: str, triplet: str) -> str:
+    """The released policy a teacher name stands for on a triplet (``specialist-K``): runs
+    of the same policy on the same seeds share their stored outcomes."""
+    from robotime.teachers.registry import RGB_GENERALIZATION_SPECIALIST
+
+    if teacher.startswith("specialist-"):
+        return teacher
+    if teacher == "mastery":
+        return f"specialist-{triplet}"
+    if teacher == "generalization":
+        return f"specialist-{RGB_GENERALIZATION_SPECIALIST}"
+    raise ValueError(f"unknown teacher {teacher!r}; choose mastery, generalization or specialist-K")
 
 
-def _init(teacher: str, triplet: str, floor_check: str) -> None:
+def specialist_policy(policy: str, triplet: str, floor_check: str):
+    """A state environment of the triplet and the specialist's mode action on it."""
     from robotime.tasks.rgb_stacking.env import RGBStackingEnv
-    from robotime.teachers.registry import make_teacher
+    from robotime.teachers.base import batch_obs
     from robotime.teachers.rgb_stacking_specialists import SpecialistTeacher
 
-    _worker["env"] = RGBStackingEnv(triplet=triplet, obs_mode="state", floor_check=floor_check)
-    if teacher.startswith("specialist-"):  # one triplet's specialist applied to another triplet
-        _worker["teacher"] = SpecialistTeacher(teacher.removeprefix("specialist-"))
-    else:
-        _worker["teacher"] = make_teacher("rgb-stacking", teacher, triplet)
-
-
-def _episode(reset_seed: int) -> tuple[int, bool, bool]:
-    from robotime.run.evaluate import episode_outcome
-    from robotime.teachers.base import batch_obs
-
-    teacher = _worker["teacher"]
-    final, hit = episode_outcome(_worker["env"], lambda o: teacher(batch_obs(o)).mode()[0], reset_seed)
-    return reset_seed, final, hit
+    teacher = SpecialistTeacher(policy.removeprefix("specialist-"))
+    env = RGBStackingEnv(triplet=triplet, obs_mode="state", floor_check=floor_check)
+    return env, lambda o: teacher(batch_obs(o)).mode()[0]
 
 
 def run_triplet(teacher: str, triplet: str, episodes: int, seed: int, workers: int, floor_check: str,
-                store: Path) -> dict:
-    """Outcomes of ``episodes`` episodes (resuming from ``store``) and their summary."""
-    from robotime.run.evaluate import eval_seed, summarise_outcomes
+                out: Path) -> dict:
+    """Outcomes of ``episodes`` episodes (resuming from the stored ones in ``out``) and their summary."""
+    from robotime.run.evaluate import eval_seed, outcomes_in_parallel, summarise_outcomes
 
+    policy = policy_id(teacher, triplet)
+    store = out / f"{policy}-{floor_check}-t{triplet}-s{seed}.episodes.json"
     done = json.loads(store.read_text()) if store.exists() else {}
     todo = [eval_seed(seed, ep) for ep in range(episodes) if str(eval_seed(seed, ep)) not in done]
     if todo:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init,
-                                 initargs=(teacher, triplet, floor_check)) as pool:
-            for i, (reset_seed, final, hit) in enumerate(pool.map(_episode, todo), 1):
-                done[str(reset_seed)] = [final, hit]
-                store.write_text(json.dumps(done))
-                finals = [f for f, _ in done.values()]
-                print(f"\r  triplet {triplet}: {len(done)}/{episodes} episodes, success {100 * sum(finals) / len(finals):.1f} %",
-                      end="", flush=True)
+        factory = partial(specialist_policy, policy, triplet, floor_check)
+        for reset_seed, final, hit in outcomes_in_parallel(factory, todo, workers):
+            done[str(reset_seed)] = [final, hit]
+            store.write_text(json.dumps(done))
+            finals = [f for f, _ in done.values()]
+            print(f"\r  triplet {triplet}: {len(done)}/{episodes} episodes, success {100 * sum(finals) / len(finals):.1f} %",
+                  end="", flush=True)
         print()
     outcomes = [tuple(done[str(eval_seed(seed, ep))]) for ep in range(episodes)]
     r = summarise_outcomes(outcomes)
-    return {**r.as_dict(), "published": PUBLISHED.get(teacher, PUBLISHED["mastery"])[triplet]}
+    return {**r.as_dict(), "policy": policy, "published": PUBLISHED.get(teacher, PUBLISHED["mastery"])[triplet]}
 
 
 def table(teacher: str, per_triplet: dict) -> str:
@@ -102,8 +104,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     per_triplet = {}
     for t in args.triplets:
-        store = out / f"{args.teacher}-{args.floor_check}-t{t}-s{args.seed}.episodes.json"
-        per_triplet[t] = run_triplet(args.teacher, t, args.episodes, args.seed, args.workers, args.floor_check, store)
+        per_triplet[t] = run_triplet(args.teacher, t, args.episodes, args.seed, args.workers, args.floor_check, out)
     text = table(args.teacher, per_triplet)
     print(f"{args.teacher} teacher on RGB-stacking (floor check: {args.floor_check}); "
           f"published: {PUBLISHED_SOURCE.get(args.teacher, PUBLISHED_SOURCE['mastery'])}")
