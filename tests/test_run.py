@@ -93,6 +93,17 @@ def test_kl_constrained_methods_run_end_to_end_on_their_reward(tmp_path, monkeyp
     assert any("e_step_kl" in r for r in records if r["kind"] == "train")
 
 
+def test_without_teacher_data_the_replay_fits_the_environments_episodes(tmp_path):
+    from robotime.tasks.ministack.env import MiniStackEnv
+    from robotime.teachers.scripted import ScriptedTeacher
+
+    config = tiny(tmp_path, method="dagger", budget=2, offline_fraction=0.0, updates_per_step=0.01)
+    env = MiniStackEnv(triplet="1", episode_steps=130)  # longer than ministack's default 100
+    result = train(config, tmp_path / "run", env=env, teacher=ScriptedTeacher("mastery"), show_progress=False)
+    assert result["online_episodes"] == 2
+    assert [len(ep["actions"]) for ep, _ in EpisodeStore(tmp_path / "run" / "online").episodes()] == [130, 130]
+
+
 def test_without_teacher_data_the_statistics_follow_every_student_episode(tmp_path):
     from robotime.data.normalization import ObsNormalizer
     from robotime.run.loop import student_keys

@@ -208,7 +208,7 @@ class Run:
         if len(online_eps) > c.n_online:
             raise ConfigError(f"{self.out / 'online'} holds {len(online_eps)} student episodes, more than the "
                               f"budget's {c.n_online}; it belongs to another run")
-        steps_per_episode = len(offline_eps[0]["actions"]) if offline_eps else 100
+        steps_per_episode = max([len(ep["actions"]) for ep in offline_eps] or [episode_limit(self.env)])
         online = Replay(max(2, c.n_online * (steps_per_episode + 1)), offline=False)
         for ep in online_eps:
             online.add_episode(ep)
@@ -338,6 +338,17 @@ class Run:
             raise ConfigError(f"{path} and {self.out / PROGRESS} disagree on the gradient steps; delete both to "
                               "restart the learner (collected episodes are kept)")
         return state, progress
+
+
+def episode_limit(env: gym.Env) -> int:
+    """The most steps an episode of ``env`` can take: its ``episode_steps`` (robotime's
+    tasks) or its registered ``max_episode_steps`` (gymnasium's TimeLimit)."""
+    limit = getattr(env.unwrapped, "episode_steps", None) or (env.spec.max_episode_steps if env.spec else None)
+    if not limit:
+        raise ConfigError(f"cannot tell how long episodes of {env} last, so the student replay cannot be sized; "
+                          "give the environment an 'episode_steps' attribute (the most steps an episode takes) "
+                          "or make it with gymnasium.make(..., max_episode_steps=...)")
+    return int(limit)
 
 
 def dataset_name(c: RunConfig) -> str:
