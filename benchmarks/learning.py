@@ -24,6 +24,18 @@ METHODS = ("bc", "crr", "crr-mixed", "awac", "dagger", "dagger-mixed", "r-crr", 
 OFFLINE_FRACTION = {"bc": 1.0, "crr": 1.0, "dagger": 0.0, "mpo": 0.0}  # the rest: --offline-fraction
 
 
+def learner_issue_checks(state: dict, teacher: float) -> dict[str, bool]:
+    """The learner issue's targets on ministack, for the methods that ran."""
+    checks = {}
+    if {"r-crr"} <= set(state):
+        checks["r-crr beats the teacher by >= 20 points"] = state["r-crr"]["success_mean"] >= teacher + 0.2
+    if {"crr", "bc"} <= set(state):
+        checks["crr beats bc"] = state["crr"]["success_mean"] > state["bc"]["success_mean"]
+    if {"dagger-mixed", "dagger"} <= set(state):
+        checks["dagger-mixed beats dagger"] = state["dagger-mixed"]["success_mean"] > state["dagger"]["success_mean"]
+    return checks
+
+
 def plot(summary: dict, teacher: float, out: Path, title: str) -> None:
     import matplotlib
 
@@ -105,13 +117,7 @@ def main() -> None:
               f"{100 * s['success_std']:4.1f} %  (per seed {[round(100 * v, 1) for v in s['per_seed']]}; "
               f"sampled actions {100 * s['sampled_mean']:.1f} %), "
               f"{s['gradient_steps']} grad steps, {s['wall_seconds_mean']:.0f} s per run")
-    checks = {}
-    if {"r-crr"} <= set(state):
-        checks["r-crr beats the teacher by >= 20 points"] = state["r-crr"]["success_mean"] >= teacher + 0.2
-    if {"crr", "bc"} <= set(state):
-        checks["crr beats bc"] = state["crr"]["success_mean"] > state["bc"]["success_mean"]
-    if {"dagger-mixed", "dagger"} <= set(state):
-        checks["dagger-mixed beats dagger"] = state["dagger-mixed"]["success_mean"] > state["dagger"]["success_mean"]
+    checks = learner_issue_checks(state, teacher) if args.task == "ministack" else {}
     for name, ok in checks.items():
         print(f"  {'PASS' if ok else 'FAIL'}: {name}")
     for method, s in vision.items():
