@@ -29,8 +29,7 @@ def teacher_policy(task: str, teacher: str, triplet: str):
 def _teacher_eval(args: argparse.Namespace) -> int:
     from functools import partial
 
-    from robotime.progress import progress_bar
-    from robotime.run.evaluate import eval_seed, evaluate, outcomes_in_parallel, summarise_outcomes
+    from robotime.run.evaluate import evaluate, evaluate_in_parallel
     from robotime.tasks.registry import test_triplets
 
     triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
@@ -38,16 +37,9 @@ def _teacher_eval(args: argparse.Namespace) -> int:
     for triplet in triplets:
         description = f"{args.teacher} on triplet {triplet}"
         if args.workers > 1:
-            seeds = [eval_seed(args.seed, ep) for ep in range(args.episodes)]
-            factory = partial(teacher_policy, args.task, args.teacher, triplet)
-            outcomes = []
-            with progress_bar(not args.quiet) as bar:
-                task = bar.add_task(description, total=args.episodes)
-                for _, final, hit in outcomes_in_parallel(factory, seeds, args.workers):
-                    outcomes.append((final, hit))
-                    bar.update(task, advance=1, description=f"{description} success "
-                               f"{np.mean([f for f, _ in outcomes]):.2f}")
-            result = summarise_outcomes(outcomes)
+            result = evaluate_in_parallel(partial(teacher_policy, args.task, args.teacher, triplet), args.episodes,
+                                          seed=args.seed, workers=args.workers, description=description,
+                                          show_progress=not args.quiet)
         else:
             env, policy = teacher_policy(args.task, args.teacher, triplet)
             result = evaluate(env, policy, args.episodes, seed=args.seed, description=description,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -62,17 +62,24 @@ def summarise_outcomes(outcomes: list[tuple[bool, bool]]) -> EvalResult:
     return EvalResult(k / n, wilson_interval(k, n), float(np.mean([hit for _, hit in outcomes])), n)
 
 
+def _tally(outcomes: Iterable[tuple[bool, bool]], episodes: int, description: str,
+           show_progress: bool) -> EvalResult:
+    """Collect episode outcomes as they come, with a progress bar of the success so far."""
+    done: list[tuple[bool, bool]] = []
+    with progress_bar(show_progress) as bar:
+        task = bar.add_task(description, total=episodes)
+        for outcome in outcomes:
+            done.append(outcome)
+            success = np.mean([final for final, _ in done])
+            bar.update(task, advance=1, description=f"{description} success {success:.2f}")
+    return summarise_outcomes(done)
+
+
 def evaluate(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
              description: str = "evaluate", show_progress: bool = True) -> EvalResult:
     """Run ``episodes`` episodes; success = sparse reward 1 at the final step."""
-    outcomes: list[tuple[bool, bool]] = []
-    with progress_bar(show_progress) as bar:
-        task = bar.add_task(description, total=episodes)
-        for ep in range(episodes):
-            outcomes.append(episode_outcome(env, policy, eval_seed(seed, ep)))
-            success = np.mean([final for final, _ in outcomes])
-            bar.update(task, advance=1, description=f"{description} success {success:.2f}")
-    return summarise_outcomes(outcomes)
+    outcomes = (episode_outcome(env, policy, eval_seed(seed, ep)) for ep in range(episodes))
+    return _tally(outcomes, episodes, description, show_progress)
 
 
 _worker: dict[str, Any] = {}
@@ -96,3 +103,12 @@ def outcomes_in_parallel(factory: Callable[[], tuple[gym.Env, Policy]], reset_se
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
                              initargs=(factory,)) as pool:
         yield from pool.map(_worker_episode, reset_seeds)
+
+
+def evaluate_in_parallel(factory: Callable[[], tuple[gym.Env, Policy]], episodes: int, seed: int = 0,
+                         workers: int = 2, description: str = "evaluate", show_progress: bool = True) -> EvalResult:
+    """``evaluate`` on ``workers`` processes (see ``outcomes_in_parallel``): the same
+    episodes, the same result."""
+    seeds = [eval_seed(seed, ep) for ep in range(episodes)]
+    outcomes = ((final, hit) for _, final, hit in outcomes_in_parallel(factory, seeds, workers))
+    return _tally(outcomes, episodes, description, show_progress)

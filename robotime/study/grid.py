@@ -87,13 +87,13 @@ def run_points(points: Sequence[GridPoint], workers: int = 1,
             results[i] = load_result(p.out)
         else:
             todo.append(i)
-    # spawn, not fork: a forked child inherits the parent's EGL context and JAX runtime and hangs
-    with ProcessPoolExecutor(max(1, workers), mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {i: pool.submit(_train_quietly, points[i].config, str(points[i].out)) for i in todo}
-        for i, fut in futures.items():
-            results[i] = fut.result()
-            if on_result is not None:
-                on_result(points[i], results[i])
+    if todo:  # spawn, not fork: a forked child inherits the parent's EGL context and JAX runtime and hangs
+        with ProcessPoolExecutor(max(1, workers), mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {i: pool.submit(_train_quietly, points[i].config, str(points[i].out)) for i in todo}
+            for i, fut in futures.items():
+                results[i] = fut.result()
+                if on_result is not None:
+                    on_result(points[i], results[i])
     return [results[i] for i in range(len(points))]
 
 
