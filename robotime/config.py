@@ -26,6 +26,16 @@ class RunConfig:
     beta              prior mixture weight of the teacher (None: the method's default)
     eta               temperature of the exponential weights (KL-constrained methods,
                       MPO and R-MPO, learn theirs from the KL bound instead)
+    mpo_epsilon       MPO / R-MPO: KL bound of the E-step (DeepMind's default 0.1)
+    mpo_epsilon_std   MPO / R-MPO: per-dimension KL bound of the std's trust region to the
+                      target policy (DeepMind's default 1e-6; see below)
+    mpo_init_alpha_std  MPO / R-MPO: initial Lagrange multiplier of that bound (DeepMind's
+                      default 1000). The multiplier learns by Adam at the dual learning rate
+                      1e-2, so it falls by about 0.01 per update: from 1000 it is still
+                      above 850 after 15,000 updates and pins the std at its initial 0.5
+                      whatever the bound. DeepMind's values are made for runs of 10^6
+                      updates. With 10 and 1e-3 the std follows the E-step: in R-MPO on
+                      ministack it fell from 0.5 to 0.29 in 15,000 updates (0.35 with 1e-4).
     eval_every        evaluate every this many episodes used (and every
                       ``offline_eval_every`` gradient steps for offline-only methods)
     """
@@ -45,6 +55,9 @@ class RunConfig:
     offline_batch_fraction: float = 0.5
     beta: float | None = None
     eta: float = 1.0
+    mpo_epsilon: float = 0.1
+    mpo_epsilon_std: float = 1e-3
+    mpo_init_alpha_std: float = 10.0
     num_samples: int = 20
     discount: float = 0.99
     n_step: int = 5
@@ -92,6 +105,9 @@ class RunConfig:
             raise bad("discount", "must lie in (0, 1)")
         if self.eta <= 0:
             raise bad("eta", "the temperature must be positive")
+        for name in ("mpo_epsilon", "mpo_epsilon_std", "mpo_init_alpha_std"):
+            if getattr(self, name) <= 0:
+                raise bad(name, "KL bounds and initial multipliers must be positive")
         if self.beta is not None and not 0.0 <= self.beta <= 1.0:
             raise bad("beta", "the teacher's mixture weight must lie in [0, 1]")
         if not 0.0 < self.offline_batch_fraction < 1.0:

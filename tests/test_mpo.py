@@ -98,3 +98,45 @@ def test_m_step_multipliers_keep_the_kls_within_their_bounds():
     assert kl_gripper <= config.epsilon_gripper * 1.1
     # and the policy did move towards the better actions, as far as the bound lets it
     assert float(jnp.mean(params["mean"])) > 0.5 * 0.3 * np.sqrt(2 * config.epsilon_mean)
+
+
+def _std_kl_after(config: mpo.MpoConfig, steps: int) -> float:
+    """Weights favour actions near the target's mean, so the M-step wants a narrower std;
+    returns the summed per-dimension KL_std to the target after ``steps`` Adam steps."""
+    b, n = 16, 20
+    target = _policy(0.0, 0.5, [0.0, 0.0], b)
+    arm = 0.5 * jax.random.normal(jax.random.PRNGKey(1), (b, n, 4))
+    actions = jnp.concatenate([arm, jnp.zeros((b, n, 1))], axis=-1)
+    q = -10.0 * jnp.sum(arm**2, axis=-1)
+    params = {"mean": jnp.zeros((b, 4)), "log_std": jnp.log(jnp.full((b, 4), 0.5))}
+    duals = mpo.init_duals(config)
+    opt = optax.adam(1e-3)
+    dual_opt = optax.adam(config.dual_learning_rate)
+    state, dual_state = opt.init(params), dual_opt.init(duals)
+
+    def step(carry, _):
+        params, duals, state, dual_state = carry
+
+        def loss(p, d):
+            online = {"mean": p["mean"], "std": jnp.exp(p["log_std"]), "gripper_logits": target["gripper_logits"]}
+            return mpo.mpo_loss(online, target, actions, q, d, config)
+
+        (_, metrics), (g, gd) = jax.value_and_grad(loss, argnums=(0, 1), has_aux=True)(params, duals)
+        updates, state = opt.update(g, state)
+        dual_updates, dual_state = dual_opt.update(gd, dual_state)
+        return (optax.apply_updates(params, updates), optax.apply_updates(duals, dual_updates), state,
+                dual_state), metrics["kl_std"]
+
+    _, kls = jax.jit(lambda c: jax.lax.scan(step, c, None, length=steps))((params, duals, state, dual_state))
+    return float(np.mean(np.asarray(kls[-200:])))
+
+
+def test_std_multiplier_started_at_1000_pins_the_std_in_a_short_run():
+    """DeepMind's initial alpha_std (1000) falls by about the dual learning rate per step,
+    so for thousands of steps it holds the std far inside its bound; started at 10 (the
+    run default) the multiplier lets the std's KL reach the bound."""
+    bound = 1e-4
+    pinned = _std_kl_after(mpo.MpoConfig(epsilon_std=bound, init_alpha_std=1000.0), 3000)
+    free = _std_kl_after(mpo.MpoConfig(epsilon_std=bound, init_alpha_std=10.0), 3000)
+    assert pinned < 0.05 * 4 * bound
+    assert 0.5 * 4 * bound < free <= 1.1 * 4 * bound

@@ -38,6 +38,8 @@ def tiny(tmp_path, **kw) -> RunConfig:
     (dict(eta=0.0), "eta"),
     (dict(beta=1.5), "beta"),
     (dict(obs_mode="depth"), "obs_mode"),
+    (dict(mpo_epsilon_std=0.0), "mpo_epsilon_std"),
+    (dict(mpo_init_alpha_std=-1.0), "mpo_init_alpha_std"),
 ])
 def test_bad_configs_name_the_field(kwargs, field):
     with pytest.raises(ConfigError, match=field):
@@ -91,6 +93,14 @@ def test_kl_constrained_methods_run_end_to_end_on_their_reward(tmp_path, monkeyp
     assert seen == {reward_key}  # the paper's MPO baseline learns from the shaped reward
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert any("e_step_kl" in r for r in records if r["kind"] == "train")
+
+
+def test_the_runs_mpo_settings_reach_the_learner(tmp_path):
+    from robotime.run.loop import Run
+
+    config = tiny(tmp_path, method="r-mpo", mpo_epsilon=0.05, mpo_epsilon_std=3e-4, mpo_init_alpha_std=7.0)
+    mpo = Run(config, tmp_path / "run", show_progress=False)._learner().config.mpo
+    assert (mpo.epsilon, mpo.epsilon_std, mpo.init_alpha_std) == (0.05, 3e-4, 7.0)
 
 
 def test_without_teacher_data_the_replay_fits_the_environments_episodes(tmp_path):

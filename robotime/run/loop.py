@@ -34,6 +34,7 @@ from tensorboardX import SummaryWriter
 from robotime.agents.critic import CriticConfig
 from robotime.agents.learner import Learner, LearnerConfig, LearnerState
 from robotime.agents.methods import Method
+from robotime.agents.mpo import MpoConfig
 from robotime.agents.networks import NetworkConfig
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore, episode_success
@@ -124,6 +125,8 @@ class Run:
         c = self.config
         schedule_steps = awac_schedule_steps(c.offline_updates) if self.method.schedule else 1_100_000
         cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden), critic=CriticConfig(),
+                            mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_std=c.mpo_epsilon_std,
+                                          init_alpha_std=c.mpo_init_alpha_std),
                             actor_learning_rate=c.actor_lr, critic_learning_rate=c.critic_lr,
                             num_action_samples=c.num_samples, schedule_steps=schedule_steps)
         return Learner(self.method, dict(self.env.observation_space.spaces), cfg, obs_keys=self.keys)

@@ -19,7 +19,8 @@ from typing import Any, Callable, Iterable, Sequence
 from robotime.config import ConfigError, RunConfig
 from robotime.study.report import load_result, mean_and_spread
 
-SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "updates_per_step")
+SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "updates_per_step",
+             "mpo_epsilon", "mpo_epsilon_std", "mpo_init_alpha_std")
 STUDY_FILE = "study.json"
 
 
