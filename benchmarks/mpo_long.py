@@ -5,7 +5,8 @@ work. This benchmark runs the MPO row for a larger budget and reads its own stor
 per-episode records (``metrics.jsonl``) to show whether the student's shaped return and
 success rise over the run, so a failure at small budgets can be told apart from a bug.
 Prints the shaped return and success of the first and last student episodes and saves
-a plot of both against episodes used.
+a plot of both against episodes used (``summary-b<budget>-s<seed>.json``,
+``mpo_long-b<budget>-s<seed>.png``).
 
     python benchmarks/mpo_long.py --budget 1000 --triplet 2
 """
@@ -75,7 +76,8 @@ def main() -> None:
     print(f"  final evaluation: mode {100 * result['final_success']:.1f} %, sampled "
           f"{100 * result['final_sampled_success']:.1f} % (teacher {100 * result['teacher_success']:.1f} %); "
           f"{result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    name = f"b{args.budget}-s{args.seed}"
+    (out / f"summary-{name}.json").write_text(json.dumps(summary, indent=2))
 
     import matplotlib
 
@@ -98,8 +100,8 @@ def main() -> None:
     b.legend()
     fig.suptitle(f"MPO alone, shaped reward, ministack triplet {args.triplet}")
     fig.tight_layout()
-    fig.savefig(out / "mpo_long.png", dpi=120)
-    print(f"wrote {out / 'summary.json'} and {out / 'mpo_long.png'}")
+    fig.savefig(out / f"mpo_long-{name}.png", dpi=120)
+    print(f"wrote {out / f'summary-{name}.json'} and {out / f'mpo_long-{name}.png'}")
 
 
 if __name__ == "__main__":

@@ -141,6 +141,27 @@ def test_offline_methods_share_the_cached_dataset(tmp_path):
     assert len(stores) == 1 and len(EpisodeStore(stores[0])) == 2
 
 
+def test_a_changed_teacher_never_reuses_the_cached_dataset(tmp_path, monkeypatch):
+    from robotime.teachers.scripted import ScriptedTeacher
+
+    config = tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2)
+    train(config, tmp_path / "v2", show_progress=False)
+    monkeypatch.setattr(ScriptedTeacher, "VERSION", ScriptedTeacher.VERSION + 1)
+    train(config, tmp_path / "v3", show_progress=False)
+    stores = sorted((tmp_path / "datasets").glob("ministack-*"))
+    assert [EpisodeStore(s).spec["teacher_version"] for s in stores] == ["v2", "v3"]
+    assert len(list((tmp_path / "datasets").glob("teacher-eval-*"))) == 2
+
+
+def test_a_users_teacher_keeps_its_data_in_the_run_directory(tmp_path):
+    from robotime.teachers.scripted import ScriptedTeacher
+
+    config = tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2)
+    train(config, tmp_path / "run", teacher=ScriptedTeacher("mastery"), show_progress=False)
+    assert not (tmp_path / "datasets").exists()  # nothing under the named teacher's cache key
+    assert EpisodeStore(tmp_path / "run" / "offline").spec["teacher_version"] == "custom"
+
+
 def test_another_config_in_the_same_directory_is_refused(tmp_path):
     train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "r",
           show_progress=False)

@@ -59,3 +59,13 @@ def test_bad_grids_are_refused(tmp_path, base, param, error):
 def test_report_of_a_directory_that_is_no_study_says_so(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert "not a study directory" in capsys.readouterr().err
+
+
+def test_a_study_grows_with_more_seeds_and_refuses_other_settings(tmp_path):
+    base = {"budget": 2, "dataset_cache": str(tmp_path / "d")}
+    make_grid(base, ["r-crr", "r-mpo"], "beta", [0.0, 0.1], [0], tmp_path / "s")
+    make_grid(base, ["r-crr"], "beta", [0.1], [1, 2], tmp_path / "s")  # more seeds for one point
+    study = json.loads((tmp_path / "s" / "study.json").read_text())
+    assert (study["methods"], study["values"], study["seeds"]) == (["r-crr", "r-mpo"], [0.0, 0.1], [0, 1, 2])
+    with pytest.raises(ConfigError, match="other shared settings"):
+        make_grid({**base, "budget": 3}, ["r-crr"], "beta", [0.1], [0], tmp_path / "s")

@@ -13,7 +13,7 @@ from robotime.progress import progress_bar
 from robotime.run.actors import rollout, teacher_actor
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, check_teacher
-from robotime.teachers.registry import make_teacher
+from robotime.teachers.registry import make_teacher, teacher_version
 
 OBS_MODE_OF_DATA = {"state": "state", "vision": "both"}  # vision students keep the teacher's privileged state
 
@@ -47,9 +47,11 @@ def collect_into_store(store: EpisodeStore, env: gym.Env, teacher: Teacher, epis
     return store
 
 
-def dataset_spec(task: str, triplet: str, teacher: str, seed: int, env: gym.Env) -> dict:
-    """The spec of a teacher dataset: what it was collected with and what it holds."""
-    return {"task": task, "triplet": str(triplet), "teacher": teacher, "policy": "teacher", "seed": seed,
+def dataset_spec(task: str, triplet: str, teacher: str, seed: int, env: gym.Env, version: str) -> dict:
+    """The spec of a teacher dataset: what it was collected with (``version``: the
+    teacher's, ``robotime.teachers.registry.teacher_version``) and what it holds."""
+    return {"task": task, "triplet": str(triplet), "teacher": teacher, "teacher_version": version,
+            "policy": "teacher", "seed": seed,
             "obs": obs_spec(env.observation_space), "action_dims": 5}
 
 
@@ -58,5 +60,6 @@ def collect_teacher_episodes(task: str, triplet: str, teacher_name: str, episode
                              show_progress: bool = True) -> EpisodeStore:
     """Fill the store ``out`` with ``episodes`` episodes of a named teacher on a task."""
     env = make_env(task, triplet, obs_mode=OBS_MODE_OF_DATA[obs_mode], image_size=image_size)
-    store = EpisodeStore(out, dataset_spec(task, triplet, teacher_name, seed, env))
+    store = EpisodeStore(out, dataset_spec(task, triplet, teacher_name, seed, env,
+                                           teacher_version(task, teacher_name)))
     return collect_into_store(store, env, make_teacher(task, teacher_name, triplet), episodes, seed, show_progress)

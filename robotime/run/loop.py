@@ -48,7 +48,7 @@ from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_s
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
-from robotime.teachers.registry import make_teacher
+from robotime.teachers.registry import make_teacher, teacher_version
 
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
 
@@ -92,6 +92,7 @@ class Run:
         self.config, self.out, self.show_progress = config, Path(out), show_progress
         self.method: Method = config.method_row()
         self.custom_env = env is not None
+        self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
         data_mode = OBS_MODE_OF_DATA[config.obs_mode]
         self.env = env or make_env(config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size,
                                    reward="sparse")
@@ -117,7 +118,7 @@ class Run:
             _write_json(path, self.config.to_dict())
 
     def _dataset_dir(self) -> Path:
-        if self.custom_env:
+        if self.custom_env or self.custom_teacher:
             return self.out / "offline"
         return Path(self.config.dataset_cache) / dataset_name(self.config)
 
@@ -176,8 +177,10 @@ class Run:
     def _teacher_success(self) -> EvalResult:
         """The teacher under the same evaluation (same seeds and episodes), cached."""
         c = self.config
-        cache = None if self.custom_env else (
-            Path(c.dataset_cache) / f"teacher-eval-{c.task}-{c.triplet}-{c.teacher}-m{c.eval_episodes}-s{c.seed}.json")
+        cache = None if self.custom_env or self.custom_teacher else (
+            Path(c.dataset_cache)
+            / f"teacher-eval-{c.task}-{c.triplet}-{c.teacher}-{teacher_version(c.task, c.teacher)}-m{c.eval_episodes}"
+              f"-s{c.seed}.json")
         if cache is not None and cache.exists():
             d = json.loads(cache.read_text())
             return EvalResult(d["success"], tuple(d["ci95"]), d["any_step_success"], d["episodes"])
@@ -197,7 +200,8 @@ class Run:
         start = time.time()
         obs0, _ = self.env.reset(seed=c.seed)
         check_teacher(self.teacher, self.env, obs0)
-        spec = dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env)
+        version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
+        spec = dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version)
         offline_eps = []
         if c.n_offline:
             store = collect_into_store(EpisodeStore(self._dataset_dir(), spec), self.env, self.teacher,
@@ -356,8 +360,10 @@ def episode_limit(env: gym.Env) -> int:
 
 def dataset_name(c: RunConfig) -> str:
     """The cache key of a run's teacher dataset: every run with the same task, triplet,
-    teacher, observations, size and seed trains on the same episodes (as in the paper)."""
-    return f"{c.task}-{c.triplet}-{c.teacher}-{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-n{c.n_offline}-s{c.seed}"
+    teacher (and its version), observations, size and seed trains on the same episodes
+    (as in the paper)."""
+    return (f"{c.task}-{c.triplet}-{c.teacher}-{teacher_version(c.task, c.teacher)}-"
+            f"{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-n{c.n_offline}-s{c.seed}")
 
 
 def _online_seed(seed: int, slot: int) -> int:

@@ -39,7 +39,9 @@ def _point_dir(out: Path, method: str, param: str, value: Any, seed: int) -> Pat
 def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: Sequence[Any],
               seeds: Sequence[int], out: str | Path) -> list[GridPoint]:
     """Every (method, value, seed) point as a validated RunConfig; ``base`` holds the
-    settings shared by all points. Writes ``study.json`` describing the grid."""
+    settings shared by all points. Writes ``study.json`` describing the study: a grid run
+    into a directory that already holds a study with the same swept setting and base
+    adds its methods, values and seeds to it (more seeds for some points, say)."""
     if param not in SWEEPABLE:
         raise ConfigError(f"a study sweeps one of {SWEEPABLE}; got {param!r}")
     if param in base or "method" in base or "seed" in base:
@@ -50,8 +52,17 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
     points = [GridPoint(RunConfig(**base, method=m, seed=s, **{param: v}), _point_dir(out, m, param, v, s))
               for m in methods for v in values for s in seeds]
     out.mkdir(parents=True, exist_ok=True)
-    study = {"param": param, "values": list(values), "methods": list(methods), "seeds": list(seeds), "base": base}
-    (out / STUDY_FILE).write_text(json.dumps(study, indent=2))
+    study = json.loads(json.dumps({"param": param, "values": list(values), "methods": list(methods),
+                                   "seeds": list(seeds), "base": base}))
+    path = out / STUDY_FILE
+    if path.exists():  # the study grows: its description is the union of every grid run into it
+        stored = json.loads(path.read_text())
+        if (stored["param"], stored["base"]) != (param, study["base"]):
+            raise ConfigError(f"{out} holds a study of {stored['param']!r} with other shared settings "
+                              f"({stored['base']}); give this grid another --out")
+        study = {**study, **{k: stored[k] + [x for x in study[k] if x not in stored[k]]
+                             for k in ("values", "methods", "seeds")}}
+    path.write_text(json.dumps(study, indent=2))
     return points
 
 

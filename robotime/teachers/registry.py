@@ -15,6 +15,17 @@ TEACHER_NAMES = ("mastery", "generalization")
 RGB_GENERALIZATION_SPECIALIST = "5"
 
 
+def teacher_version(task: str, name: str) -> str:
+    """What identifies the behaviour of a named teacher: it keys the teacher datasets and
+    evaluations that runs cache, so that a changed teacher never reuses old episodes."""
+    if name not in TEACHER_NAMES:
+        raise ValueError(f"unknown teacher {name!r}; choose one of {TEACHER_NAMES}")
+    if task == "rgb-stacking":
+        return "released"
+    _check_task(task)
+    return f"v{ScriptedTeacher.VERSION}"
+
+
 def make_teacher(task: str, name: str, triplet: str) -> Teacher:
     """The named teacher for a task and triplet: on rgb-stacking the mastery teacher is
     DeepMind's released specialist of the triplet and the generalization teacher the

@@ -4,9 +4,17 @@ The controller reads only the current observation (privileged object poses and s
 proprioception including the previous gripper command) and decides its phase afresh
 every step: approach red, descend, close, lift, carry over blue, descend, release,
 retreat. Its arm command is a continuous function of the state (phases blend over a
-few millimetres instead of switching), as a neural teacher's would be: a student that
-imitates it then has no boundaries where opposite labels cancel to a standstill. A missed grasp or a dropped object sends it back to the approach, so it can
-be queried at any state a student visits.
+few millimetres instead of switching), as a neural teacher's would be, so that a
+student that imitates it meets no boundaries where opposite labels cancel to a
+standstill. A missed grasp or a dropped object sends it back to the approach, so it
+can be queried at any state a student visits.
+
+Version 2 (``VERSION``) widened the yaw ramp of the approach: version 1 rose to
+re-align as soon as its grasp yaw was 0.08-0.16 rad off, so over red it commanded
+"descend" and "rise" at states a student cannot tell apart (it must infer the grasp
+yaw from the objects' poses), and students stood still there
+(``benchmarks/standstill.py``). Now it rises only when the yaw is 0.15-0.6 rad off and
+descends while it turns the last part of the way.
 
 Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can fix:
   yaw_bias         a constant error (rad) of the grasp yaw (hurts elongated objects)
@@ -92,6 +100,7 @@ def _field(pose: np.ndarray, phase: float) -> np.ndarray:
 class ScriptedTeacher:
     """A ministack teacher: observations (batched dict) -> ``ActionDistribution``."""
 
+    VERSION = 2  # raise when the behaviour changes: it keys the teacher datasets (teacher_version)
     needs_keys = ("proprio", "previous_action", "objects", "object_sizes")
 
     def __init__(self, name: str):
@@ -157,7 +166,7 @@ class ScriptedTeacher:
         grasp_z = max(red_bottom, 0.0) + 0.006
         xy_dist = np.linalg.norm(pinch[:2] - red[:2])
         yaw_err = abs(_reachable_yaw(grasp_yaw, yaw) - yaw)
-        misaligned = max(_ramp(xy_dist, 0.006, 0.014), _ramp(yaw_err, 0.08, 0.16))
+        misaligned = max(_ramp(xy_dist, 0.006, 0.014), _ramp(yaw_err, 0.15, 0.6))
         low_and_far = _ramp(pinch[2], red_top + 0.015, red_top + 0.005) * _ramp(xy_dist, 0.015, 0.03)
         target = np.append(pinch[:2] + (1.0 - low_and_far) * (red[:2] - pinch[:2]),
                            grasp_z + misaligned * (red_top + 0.03 - grasp_z))

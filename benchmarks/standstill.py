@@ -1,0 +1,119 @@
+"""Why a ministack student's mode policy fails: standstills, and the teacher labels behind them.
+
+Loads a finished ministack run (config, normaliser, last checkpoint), rolls out its mode
+policy on the run's evaluation seeds and calls an episode a *standstill* when it fails
+and, over its last ``--window`` steps, every arm component of the mode action stays
+below ``--still`` in magnitude with the gripper command unchanged: the student stopped
+where its mean action is zero. For each standstill it records what the teacher would
+do at the final state, and where the pinch is relative to red.
+
+It then reads the run's training data (teacher episodes of the dataset cache, student
+episodes in ``online/``) and, at every stored state where the pinch hovers over red
+(within ``--xy`` in x-y, 2.5-4 cm above red's centre, gripper open), takes the
+teacher's stored vertical command. A teacher whose commands there split between
+"descend" and "rise" (it rises to re-align the grasp yaw, which the student must infer
+from the objects' poses) gives labels that a regression averages to zero: the standstill.
+
+Prints the counts and writes ``<run>/standstill.json``.
+
+    python benchmarks/standstill.py benchmarks/results/learning/state/dagger-s0 [--episodes 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import jax
+import numpy as np
+
+from robotime.config import RunConfig
+from robotime.data.episodes import EpisodeStore
+from robotime.data.normalization import ObsNormalizer
+from robotime.distributions import ARM_DIMS, mode
+from robotime.run.evaluate import eval_seed
+from robotime.run.loop import CHECKPOINT, Run, dataset_name
+from robotime.teachers.base import batch_obs
+
+PINCH, GAP = slice(0, 3), 4  # proprio layout (robotime/tasks/ministack/env.py)
+RED = slice(0, 3)  # objects: red's position first
+
+
+def hover_mask(proprio: np.ndarray, objects: np.ndarray, xy: float) -> np.ndarray:
+    """States with the pinch over red: within ``xy`` in x-y, 2.5-4 cm above its centre, gripper open."""
+    rel = proprio[:, PINCH] - objects[:, RED]
+    is_open = proprio[:, GAP] > 0.05
+    return (np.abs(rel[:, 0]) < xy) & (np.abs(rel[:, 1]) < xy) & (rel[:, 2] > 0.025) & (rel[:, 2] < 0.04) & is_open
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run", type=Path)
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--window", type=int, default=20, help="final steps that must be still")
+    parser.add_argument("--still", type=float, default=0.05, help="largest |arm command| of a still step")
+    parser.add_argument("--xy", type=float, default=0.006, help="x-y radius (m) of a hover state over red")
+    args = parser.parse_args()
+    config = RunConfig.load(args.run / "config.json")
+    if config.task != "ministack" or config.obs_mode != "state":
+        raise SystemExit(f"{args.run} is a {config.task}/{config.obs_mode} run; this diagnosis reads ministack's "
+                         "state layout")
+    run = Run(config, args.run, show_progress=False)
+    learner = run._learner()
+    state = learner.state_from_bytes((args.run / CHECKPOINT).read_bytes())
+    run.normalizer = ObsNormalizer.load(args.run / "normalizer.json")
+    apply = jax.jit(learner.actor.apply)
+    env, teacher = run.eval_env, run.teacher
+
+    failures, standstills, teacher_moves, over_red = 0, 0, 0, 0
+    for episode in range(args.episodes):
+        obs, _ = env.reset(seed=eval_seed(config.seed, episode))
+        actions, done, info = [], False, {}
+        while not done:
+            action = np.asarray(mode(apply(state.actor_params, run._student_obs(batch_obs(obs))))[0])
+            actions.append(action)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        if info["success"]:
+            continue
+        failures += 1
+        tail = np.array(actions[-args.window:])
+        if np.all(np.abs(tail[:, :ARM_DIMS]) < args.still) and np.all(tail[:, ARM_DIMS] == tail[0, ARM_DIMS]):
+            standstills += 1
+            teacher_moves += int(np.max(np.abs(teacher(batch_obs(obs)).mode()[0][:ARM_DIMS])) > 0.5)
+            rel = obs["proprio"][PINCH] - obs["objects"][RED]
+            over_red += int(np.linalg.norm(rel[:2]) < 0.01)
+
+    stores = [EpisodeStore(run.out / "online")]
+    offline_dir = Path(config.dataset_cache) / dataset_name(config)
+    if config.n_offline and offline_dir.exists():
+        stores.append(EpisodeStore(offline_dir))
+    labels = []
+    for store in stores:
+        for ep, _ in store.episodes():
+            mask = hover_mask(ep["obs"]["proprio"][:-1], ep["obs"]["objects"][:-1], args.xy)
+            labels.append(ep["teacher"]["mean"][mask, 2])
+    z = np.concatenate(labels) if labels else np.zeros(0)
+    result = {
+        "run": str(args.run), "episodes": args.episodes, "failures": failures, "standstills": standstills,
+        "standstills_teacher_would_move": teacher_moves, "standstills_over_red": over_red,
+        "hover_states": int(z.size),
+        "hover_teacher_descends": float(np.mean(z < -0.5)) if z.size else None,
+        "hover_teacher_rises": float(np.mean(z > 0.5)) if z.size else None,
+    }
+    print(f"{args.run}: {failures}/{args.episodes} evaluation episodes failed; {standstills} of them end in a "
+          f"standstill ({over_red} with the pinch within 1 cm of red in x-y); at {teacher_moves} of those final "
+          f"states the teacher would move (some |arm command| > 0.5)")
+    if z.size:
+        print(f"teacher's vertical command at {z.size} stored hover states over red: descend (< -0.5) "
+              f"{100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) {100 * result['hover_teacher_rises']:.0f} %")
+    (args.run / "standstill.json").write_text(json.dumps(result, indent=2))
+    print(f"wrote {args.run / 'standstill.json'}")
+
+
+if __name__ == "__main__":
+    main()
