@@ -69,3 +69,27 @@ def test_a_study_grows_with_more_seeds_and_refuses_other_settings(tmp_path):
     assert (study["methods"], study["values"], study["seeds"]) == (["r-crr", "r-mpo"], [0.0, 0.1], [0, 1, 2])
     with pytest.raises(ConfigError, match="other shared settings"):
         make_grid({**base, "budget": 3}, ["r-crr"], "beta", [0.1], [0], tmp_path / "s")
+
+
+def test_a_killed_study_leaves_no_run_writing(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "s"
+    cmd = [sys.executable, "-m", "robotime.cli", "study", "--sweep", "budget", "--values", "400", "--methods",
+           "dagger-mixed", "--seeds", "0", "--out", str(out), "--dataset-cache", str(tmp_path / "d"),
+           *TINY_ARGS[:4], "--offline-fraction", "0.01", *TINY_ARGS[8:]]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    online = out / "dagger-mixed" / "budget=400" / "s0" / "online"
+    deadline = time.time() + 120
+    while len(list(online.glob("episode_*.npz"))) < 2 and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    time.sleep(3.0)  # the worker notices within half a second
+    count = len(list(online.glob("episode_*.npz")))
+    assert count >= 2
+    time.sleep(3.0)
+    assert len(list(online.glob("episode_*.npz"))) == count  # nobody is collecting any more
