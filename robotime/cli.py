@@ -207,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("study", help="a grid of runs over methods, one swept setting and seeds (resumes)")
     p.add_argument("--sweep", required=True, help="the swept RunConfig field: beta, budget, offline_fraction, "
-                   "offline_batch_fraction, eta, updates_per_step, mpo_epsilon or mpo_epsilon_std")
+                   "offline_batch_fraction, eta, updates_per_step, mpo_epsilon, mpo_epsilon_std or "
+                   "mpo_init_alpha_std")
     p.add_argument("--values", nargs="+", required=True, help="the swept values")
     p.add_argument("--methods", nargs="+", required=True)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
