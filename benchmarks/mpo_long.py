@@ -22,6 +22,8 @@ import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+GRASP_STAGE = 0.4  # the shaped reward's value once red is grasped (robotime/tasks/ministack/rewards.py)
+
 
 def rolling(values: np.ndarray, window: int) -> np.ndarray:
     """Mean over the last ``window`` values at each point (fewer at the start)."""
@@ -44,6 +46,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from robotime.config import RunConfig
+    from robotime.data.episodes import EpisodeStore
     from robotime.study.grid import GridPoint, run_points
 
     out = Path(args.out)
@@ -59,10 +62,13 @@ def main() -> None:
     shaped = np.array([r["shaped_return"] for r in episodes])
     success = np.array([r["success"] for r in episodes], float)
     k = min(args.window, len(shaped) // 2)
+    stored = sorted(EpisodeStore(run_dir / "online").episodes(), key=lambda e: e[1]["seed"])
+    grasped = np.array([float(np.max(ep["shaped_rewards"]) >= GRASP_STAGE) for ep, _ in stored])
     summary = {
         "budget": args.budget, "seed": args.seed, "student_episodes": len(episodes),
         "shaped_return_first": float(shaped[:k].mean()), "shaped_return_last": float(shaped[-k:].mean()),
         "student_success_first": float(success[:k].mean()), "student_success_last": float(success[-k:].mean()),
+        "student_grasped_first": float(grasped[:k].mean()), "student_grasped_last": float(grasped[-k:].mean()),
         "window": k, "final_success": result["final_success"], "final_sampled_success": result["final_sampled_success"],
         "teacher_success": result["teacher_success"], "gradient_steps": result["gradient_steps"],
         "wall_seconds": result["wall_seconds"],
@@ -71,6 +77,8 @@ def main() -> None:
     print(f"MPO, shaped reward, ministack triplet {args.triplet}, budget {args.budget}, seed {args.seed}:")
     print(f"  student shaped return: first {k} episodes {summary['shaped_return_first']:.2f}, "
           f"last {k} {summary['shaped_return_last']:.2f}")
+    print(f"  student episodes that grasp red: first {k} {100 * summary['student_grasped_first']:.1f} %, "
+          f"last {k} {100 * summary['student_grasped_last']:.1f} %")
     print(f"  student success: first {k} {100 * summary['student_success_first']:.1f} %, "
           f"last {k} {100 * summary['student_success_last']:.1f} %")
     print(f"  final evaluation: mode {100 * result['final_success']:.1f} %, sampled "
