@@ -31,7 +31,7 @@ def test_a_beta_study_runs_every_point_once_and_reports_from_disk(tmp_path, caps
     (out / "table.txt").unlink()
     assert main(["report", str(out)]) == 0
     table = (out / "table.txt").read_text()
-    assert "beta=0.0" in table and "beta=1.0" in table and "r-crr" in table and "teacher" in table
+    assert "beta=0.0" in table and "beta=1.0" in table and "r-crr" in table and "(seed 0)" in table
     assert (out / "success_vs_beta.png").stat().st_size > 0
     study, results = load_study(out)
     assert sorted(r["value"] for r in results) == [0.0, 1.0]

@@ -179,9 +179,15 @@ def sweep_table(study: dict, results: list[dict]) -> str:
                          f" ({len(s['seeds'])})".rjust(18))
         rows.append(f"{method:14s}" + "".join(cells))
     if results:
-        teacher = mean_and_spread([r["teacher_success"] for r in results])[0]
-        rows.append(f"{'teacher':14s}{100 * teacher:>16.1f}% (same evaluation seeds)")
+        per_seed = ", ".join(f"{100 * t:.1f}% (seed {seed})" for seed, t in teacher_by_seed(results).items())
+        rows.append(f"{'teacher':14s}  {per_seed}, on each seed's evaluation episodes")
     return "\n".join(rows)
+
+
+def teacher_by_seed(results: Iterable[dict]) -> dict[int, float]:
+    """The teacher's success on each seed's evaluation episodes (the same for every point
+    of a seed, whatever the method or the swept value)."""
+    return {r["seed"]: r["teacher_success"] for r in sorted(results, key=lambda r: r["seed"])}
 
 
 def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
@@ -200,8 +206,8 @@ def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
         ax.errorbar(xs, [summary[(method, v)]["success_mean"] for v in xs],
                     yerr=[summary[(method, v)]["success_std"] for v in xs], marker="o", capsize=3, label=method)
     if results:
-        ax.axhline(mean_and_spread([r["teacher_success"] for r in results])[0], color="k", linestyle="--",
-                   label="teacher")
+        ax.axhline(mean_and_spread(list(teacher_by_seed(results).values()))[0], color="k", linestyle="--",
+                   label="teacher (mean over seeds)")
     base = study["base"]
     ax.set_xlabel(param)
     ax.set_ylabel("success of the mode policy (mean ± sd over seeds)")
