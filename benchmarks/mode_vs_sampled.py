@@ -21,11 +21,9 @@ import jax
 import numpy as np
 
 from robotime.agents.networks import sample_actions
-from robotime.config import RunConfig
-from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import ARM_DIMS, mode
 from robotime.run.evaluate import evaluate
-from robotime.run.loop import CHECKPOINT, Run
+from robotime.run.loop import load_trained
 from robotime.teachers.base import batch_obs
 
 VARIANTS = {  # name: (sample the arm, sample the gripper)
@@ -41,11 +39,8 @@ def main() -> None:
     parser.add_argument("run", type=Path)
     parser.add_argument("--episodes", type=int, default=100)
     args = parser.parse_args()
-    config = RunConfig.load(args.run / "config.json")
-    run = Run(config, args.run, show_progress=False)
-    learner = run._learner()
-    state = learner.state_from_bytes((args.run / CHECKPOINT).read_bytes())
-    run.normalizer = ObsNormalizer.load(args.run / "normalizer.json")
+    run, learner, state = load_trained(args.run)
+    config = run.config
     apply = jax.jit(learner.actor.apply)
     results = {}
     for name, (arm_sampled, grip_sampled) in VARIANTS.items():

@@ -33,10 +33,9 @@ import numpy as np
 
 from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
-from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import ARM_DIMS, mode
 from robotime.run.evaluate import eval_seed
-from robotime.run.loop import CHECKPOINT, Run, dataset_name
+from robotime.run.loop import dataset_name, load_trained
 from robotime.teachers.base import batch_obs
 
 PINCH, GAP = slice(0, 3), 4  # proprio layout (robotime/tasks/ministack/env.py)
@@ -62,10 +61,7 @@ def main() -> None:
     if config.task != "ministack" or config.obs_mode != "state":
         raise SystemExit(f"{args.run} is a {config.task}/{config.obs_mode} run; this diagnosis reads ministack's "
                          "state layout")
-    run = Run(config, args.run, show_progress=False)
-    learner = run._learner()
-    state = learner.state_from_bytes((args.run / CHECKPOINT).read_bytes())
-    run.normalizer = ObsNormalizer.load(args.run / "normalizer.json")
+    run, learner, state = load_trained(args.run)
     apply = jax.jit(learner.actor.apply)
     env, teacher = run.eval_env, run.teacher
 

@@ -347,6 +347,17 @@ class Run:
         return state, progress
 
 
+def load_trained(out: str | Path) -> tuple[Run, Learner, LearnerState]:
+    """A finished (or checkpointed) run directory, ready to act: the run with its
+    normaliser, its learner and the learner state of its last checkpoint."""
+    out = Path(out)
+    run = Run(RunConfig.load(out / "config.json"), out, show_progress=False)
+    learner = run._learner()
+    state = learner.state_from_bytes((out / CHECKPOINT).read_bytes())
+    run.normalizer = ObsNormalizer.load(out / "normalizer.json")
+    return run, learner, state
+
+
 def episode_limit(env: gym.Env) -> int:
     """The most steps an episode of ``env`` can take: its ``episode_steps`` (robotime's
     tasks) or its registered ``max_episode_steps`` (gymnasium's TimeLimit)."""
