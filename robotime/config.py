@@ -27,6 +27,9 @@ class RunConfig:
     eta               temperature of the exponential weights (KL-constrained methods,
                       MPO and R-MPO, learn theirs from the KL bound instead)
     mpo_epsilon       MPO / R-MPO: KL bound of the E-step (DeepMind's default 0.1)
+    mpo_epsilon_mean  MPO / R-MPO: per-dimension KL bound of the arm mean's trust region to
+                      the target policy (DeepMind's default 0.0025)
+    mpo_epsilon_gripper  MPO / R-MPO: KL bound of the gripper's trust region (0.0025)
     mpo_epsilon_std   MPO / R-MPO: per-dimension KL bound of the std's trust region to the
                       target policy (DeepMind's default 1e-6; see below)
     mpo_init_alpha_std  MPO / R-MPO: initial Lagrange multiplier of that bound (DeepMind's
@@ -56,6 +59,8 @@ class RunConfig:
     beta: float | None = None
     eta: float = 1.0
     mpo_epsilon: float = 0.1
+    mpo_epsilon_mean: float = 0.0025
+    mpo_epsilon_gripper: float = 0.0025
     mpo_epsilon_std: float = 1e-3
     mpo_init_alpha_std: float = 10.0
     num_samples: int = 20
@@ -105,7 +110,8 @@ class RunConfig:
             raise bad("discount", "must lie in (0, 1)")
         if self.eta <= 0:
             raise bad("eta", "the temperature must be positive")
-        for name in ("mpo_epsilon", "mpo_epsilon_std", "mpo_init_alpha_std"):
+        for name in ("mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std",
+                     "mpo_init_alpha_std"):
             if getattr(self, name) <= 0:
                 raise bad(name, "KL bounds and initial multipliers must be positive")
         if self.beta is not None and not 0.0 <= self.beta <= 1.0:

@@ -39,6 +39,7 @@ def tiny(tmp_path, **kw) -> RunConfig:
     (dict(beta=1.5), "beta"),
     (dict(obs_mode="depth"), "obs_mode"),
     (dict(mpo_epsilon_std=0.0), "mpo_epsilon_std"),
+    (dict(mpo_epsilon_mean=-0.01), "mpo_epsilon_mean"),
     (dict(mpo_init_alpha_std=-1.0), "mpo_init_alpha_std"),
 ])
 def test_bad_configs_name_the_field(kwargs, field):
@@ -98,9 +99,11 @@ def test_kl_constrained_methods_run_end_to_end_on_their_reward(tmp_path, monkeyp
 def test_the_runs_mpo_settings_reach_the_learner(tmp_path):
     from robotime.run.loop import Run
 
-    config = tiny(tmp_path, method="r-mpo", mpo_epsilon=0.05, mpo_epsilon_std=3e-4, mpo_init_alpha_std=7.0)
+    config = tiny(tmp_path, method="r-mpo", mpo_epsilon=0.05, mpo_epsilon_mean=0.01, mpo_epsilon_gripper=0.02,
+                  mpo_epsilon_std=3e-4, mpo_init_alpha_std=7.0)
     mpo = Run(config, tmp_path / "run", show_progress=False)._learner().config.mpo
-    assert (mpo.epsilon, mpo.epsilon_std, mpo.init_alpha_std) == (0.05, 3e-4, 7.0)
+    assert (mpo.epsilon, mpo.epsilon_mean, mpo.epsilon_gripper, mpo.epsilon_std, mpo.init_alpha_std) == (
+        0.05, 0.01, 0.02, 3e-4, 7.0)
 
 
 def test_without_teacher_data_the_replay_fits_the_environments_episodes(tmp_path):

@@ -126,7 +126,8 @@ class Run:
         c = self.config
         schedule_steps = awac_schedule_steps(c.offline_updates) if self.method.schedule else 1_100_000
         cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden), critic=CriticConfig(),
-                            mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_std=c.mpo_epsilon_std,
+                            mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_mean=c.mpo_epsilon_mean,
+                                          epsilon_gripper=c.mpo_epsilon_gripper, epsilon_std=c.mpo_epsilon_std,
                                           init_alpha_std=c.mpo_init_alpha_std),
                             actor_learning_rate=c.actor_lr, critic_learning_rate=c.critic_lr,
                             num_action_samples=c.num_samples, schedule_steps=schedule_steps)

@@ -23,7 +23,8 @@ from robotime.config import ConfigError, RunConfig
 from robotime.study.report import load_result, mean_and_spread
 
 SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "updates_per_step",
-             "mpo_epsilon", "mpo_epsilon_std", "mpo_init_alpha_std")
+             "batch_size", "num_samples", "n_step", "discount", "actor_lr", "critic_lr", "mpo_epsilon",
+             "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std")
 STUDY_FILE = "study.json"
 
 
