@@ -71,6 +71,16 @@ def test_a_study_grows_with_more_seeds_and_refuses_other_settings(tmp_path):
         make_grid({**base, "budget": 3}, ["r-crr"], "beta", [0.1], [0], tmp_path / "s")
 
 
+def test_a_grown_studys_values_are_in_order_and_long_names_keep_apart(tmp_path):
+    base = {"budget": 2, "dataset_cache": str(tmp_path / "d")}
+    make_grid(base, ["r-mpo"], "mpo_epsilon_mean", [0.01, 0.05], [0], tmp_path / "s")
+    make_grid(base, ["r-mpo"], "mpo_epsilon_mean", [0.0025], [0], tmp_path / "s")
+    study, results = load_study(tmp_path / "s")
+    assert study["values"] == [0.0025, 0.01, 0.05]
+    assert sweep_table(study, results).splitlines()[0].split()[1:] == [
+        "mpo_epsilon_mean=0.0025", "mpo_epsilon_mean=0.01", "mpo_epsilon_mean=0.05"]
+
+
 def test_a_killed_study_leaves_no_run_writing(tmp_path):
     import signal
     import subprocess

@@ -66,6 +66,7 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
                               f"({stored['base']}); give this grid another --out")
         study = {**study, **{k: stored[k] + [x for x in study[k] if x not in stored[k]]
                              for k in ("values", "methods", "seeds")}}
+    study["values"], study["seeds"] = sorted(study["values"]), sorted(study["seeds"])
     path.write_text(json.dumps(study, indent=2))
     return points
 
@@ -167,17 +168,17 @@ def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, 
 def sweep_table(study: dict, results: list[dict]) -> str:
     """Rows: methods; columns: the swept values; cells: mean ± sd of the mode policy's
     success over the finished seeds (with the seed count), then the teacher."""
-    param, values = study["param"], study["values"]
+    param, values = study["param"], sorted(study["values"])
     summary = summarise(results, lambda r: (r["method"], r["value"]))
-    header = f"{'method':14s}" + "".join(f"{param + '=' + str(v):>18s}" for v in values)
+    widths = [max(18, len(f"{param}={v}") + 2) for v in values]
+    header = f"{'method':14s}" + "".join(f"{param}={v}".rjust(w) for v, w in zip(values, widths))
     rows = [header]
     for method in study["methods"]:
         cells = []
-        for v in values:
+        for v, w in zip(values, widths):
             s = summary.get((method, v))
-            cells.append(f"{'-':>18s}" if s is None else
-                         f"{100 * s['success_mean']:7.1f} ± {100 * s['success_std']:4.1f}%"
-                         f" ({len(s['seeds'])})".rjust(18))
+            cells.append("-".rjust(w) if s is None else
+                         f"{100 * s['success_mean']:7.1f} ± {100 * s['success_std']:4.1f}% ({len(s['seeds'])})".rjust(w))
         rows.append(f"{method:14s}" + "".join(cells))
     if results:
         per_seed = ", ".join(f"{100 * t:.1f}% (seed {seed})" for seed, t in teacher_by_seed(results).items())
@@ -203,13 +204,16 @@ def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
     summary = summarise(results, lambda r: (r["method"], r["value"]))
     fig, ax = plt.subplots(figsize=(6, 4))
     for method in study["methods"]:
-        xs = [v for v in study["values"] if (method, v) in summary]
+        xs = [v for v in sorted(study["values"]) if (method, v) in summary]
         ax.errorbar(xs, [summary[(method, v)]["success_mean"] for v in xs],
                     yerr=[summary[(method, v)]["success_std"] for v in xs], marker="o", capsize=3, label=method)
     if results:
         ax.axhline(mean_and_spread(list(teacher_by_seed(results).values()))[0], color="k", linestyle="--",
                    label="teacher (mean over seeds)")
     base = study["base"]
+    values = study["values"]
+    if min(values) > 0 and max(values) >= 30 * min(values):  # temperatures, learning rates, bounds
+        ax.set_xscale("log")
     ax.set_xlabel(param)
     ax.set_ylabel("success of the mode policy (mean ± sd over seeds)")
     ax.set_ylim(0, 1)
