@@ -5,7 +5,9 @@ policy on the run's evaluation seeds and calls an episode a *standstill* when it
 and, over its last ``--window`` steps, every arm component of the mode action stays
 below ``--still`` in magnitude with the gripper command unchanged: the student stopped
 where its mean action is zero. For each standstill it records what the teacher would
-do at the final state, and where the pinch is relative to red.
+do at the final state, where the pinch is relative to red, and whether the gripper is
+the one waiting: the student's mode keeps it open (closing probability below one half)
+where the teacher would close it.
 
 It then reads the run's training data (teacher episodes of the dataset cache, student
 episodes in ``online/``) and, at every stored state where the pinch hovers over red
@@ -33,7 +35,7 @@ import numpy as np
 
 from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
-from robotime.distributions import ARM_DIMS, mode
+from robotime.distributions import ARM_DIMS, gripper_probs, mode
 from robotime.run.evaluate import eval_seed
 from robotime.run.loop import dataset_name, load_trained
 from robotime.teachers.base import batch_obs
@@ -65,7 +67,8 @@ def main() -> None:
     apply = jax.jit(learner.actor.apply)
     env, teacher = run.eval_env, run.teacher
 
-    failures, standstills, teacher_moves, over_red = 0, 0, 0, 0
+    failures, standstills, teacher_moves, over_red, gripper_waits = 0, 0, 0, 0, 0
+    close_probs = []
     for episode in range(args.episodes):
         obs, _ = env.reset(seed=eval_seed(config.seed, episode))
         actions, done, info = [], False, {}
@@ -83,6 +86,11 @@ def main() -> None:
             teacher_moves += int(np.max(np.abs(teacher(batch_obs(obs)).mode()[0][:ARM_DIMS])) > 0.5)
             rel = obs["proprio"][PINCH] - obs["objects"][RED]
             over_red += int(np.linalg.norm(rel[:2]) < 0.01)
+            student = apply(state.actor_params, run._student_obs(batch_obs(obs)))
+            teacher_closes = teacher(batch_obs(obs)).mode()[0][ARM_DIMS] == 1.0
+            if teacher_closes and actions[-1][ARM_DIMS] == 0.0:
+                gripper_waits += 1
+                close_probs.append(float(gripper_probs(student)[0, 1]))
 
     stores = [EpisodeStore(run.out / "online")]
     offline_dir = Path(config.dataset_cache) / dataset_name(config)
@@ -97,13 +105,15 @@ def main() -> None:
     result = {
         "run": str(args.run), "episodes": args.episodes, "failures": failures, "standstills": standstills,
         "standstills_teacher_would_move": teacher_moves, "standstills_over_red": over_red,
+        "standstills_gripper_waits": gripper_waits, "gripper_waits_close_probs": close_probs,
         "hover_states": int(z.size),
         "hover_teacher_descends": float(np.mean(z < -0.5)) if z.size else None,
         "hover_teacher_rises": float(np.mean(z > 0.5)) if z.size else None,
     }
     print(f"{args.run}: {failures}/{args.episodes} evaluation episodes failed; {standstills} of them end in a "
           f"standstill ({over_red} with the pinch within 1 cm of red in x-y); at {teacher_moves} of those final "
-          f"states the teacher would move (some |arm command| > 0.5)")
+          f"states the teacher would move (some |arm command| > 0.5); in {gripper_waits} the student holds the "
+          f"gripper open where the teacher would close it (closing probabilities {np.round(close_probs, 2).tolist()})")
     if z.size:
         print(f"teacher's vertical command at {z.size} stored hover states over red: descend (< -0.5) "
               f"{100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) {100 * result['hover_teacher_rises']:.0f} %")
