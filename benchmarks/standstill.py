@@ -86,10 +86,10 @@ def main() -> None:
             teacher_moves += int(np.max(np.abs(teacher(batch_obs(obs)).mode()[0][:ARM_DIMS])) > 0.5)
             rel = obs["proprio"][PINCH] - obs["objects"][RED]
             over_red += int(np.linalg.norm(rel[:2]) < 0.01)
-            student = apply(state.actor_params, run._student_obs(batch_obs(obs)))
             teacher_closes = teacher(batch_obs(obs)).mode()[0][ARM_DIMS] == 1.0
             if teacher_closes and actions[-1][ARM_DIMS] == 0.0:
                 gripper_waits += 1
+                student = apply(state.actor_params, run._student_obs(batch_obs(obs)))
                 close_probs.append(float(gripper_probs(student)[0, 1]))
 
     stores = [EpisodeStore(run.out / "online")]
