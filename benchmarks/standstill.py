@@ -113,7 +113,8 @@ def main() -> None:
     print(f"{args.run}: {failures}/{args.episodes} evaluation episodes failed; {standstills} of them end in a "
           f"standstill ({over_red} with the pinch within 1 cm of red in x-y); at {teacher_moves} of those final "
           f"states the teacher would move (some |arm command| > 0.5); in {gripper_waits} the student holds the "
-          f"gripper open where the teacher would close it (closing probabilities {np.round(close_probs, 2).tolist()})")
+          f"gripper open where the teacher would close it (closing probabilities "
+          f"{np.round(close_probs, 2).tolist()})")
     if z.size:
         print(f"teacher's vertical command at {z.size} stored hover states over red: descend (< -0.5) "
               f"{100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) {100 * result['hover_teacher_rises']:.0f} %")

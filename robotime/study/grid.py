@@ -177,8 +177,9 @@ def sweep_table(study: dict, results: list[dict]) -> str:
         cells = []
         for v, w in zip(values, widths):
             s = summary.get((method, v))
-            cells.append("-".rjust(w) if s is None else
-                         f"{100 * s['success_mean']:7.1f} ± {100 * s['success_std']:4.1f}% ({len(s['seeds'])})".rjust(w))
+            cell = "-" if s is None else (f"{100 * s['success_mean']:7.1f} ± {100 * s['success_std']:4.1f}%"
+                                          f" ({len(s['seeds'])})")
+            cells.append(cell.rjust(w))
         rows.append(f"{method:14s}" + "".join(cells))
     if results:
         per_seed = ", ".join(f"{100 * t:.1f}% (seed {seed})" for seed, t in teacher_by_seed(results).items())
