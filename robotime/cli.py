@@ -156,7 +156,10 @@ def _study(args: argparse.Namespace) -> int:
     if args.sweep not in SWEEPABLE:
         raise ValueError(f"--sweep must be one of {SWEEPABLE}; got {args.sweep!r}")
     kind = type(getattr(RunConfig(), args.sweep) or 0.0)
-    values = [kind(v) for v in args.values]
+    try:
+        values = [kind(v) for v in args.values]
+    except ValueError:
+        raise ValueError(f"--values: {args.sweep} takes {kind.__name__} values; got {args.values}") from None
     points = make_grid(_given_config_fields(args), args.methods, args.sweep, values, args.seeds, args.out)
     done = iter(range(1, len(points) + 1))
 
