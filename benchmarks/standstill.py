@@ -83,11 +83,11 @@ def main() -> None:
         tail = np.array(actions[-args.window:])
         if np.all(np.abs(tail[:, :ARM_DIMS]) < args.still) and np.all(tail[:, ARM_DIMS] == tail[0, ARM_DIMS]):
             standstills += 1
-            teacher_moves += int(np.max(np.abs(teacher(batch_obs(obs)).mode()[0][:ARM_DIMS])) > 0.5)
+            teacher_action = teacher(batch_obs(obs)).mode()[0]
+            teacher_moves += int(np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5)
             rel = obs["proprio"][PINCH] - obs["objects"][RED]
             over_red += int(np.linalg.norm(rel[:2]) < 0.01)
-            teacher_closes = teacher(batch_obs(obs)).mode()[0][ARM_DIMS] == 1.0
-            if teacher_closes and actions[-1][ARM_DIMS] == 0.0:
+            if teacher_action[ARM_DIMS] == 1.0 and actions[-1][ARM_DIMS] == 0.0:  # the teacher would close
                 gripper_waits += 1
                 student = apply(state.actor_params, run._student_obs(batch_obs(obs)))
                 close_probs.append(float(gripper_probs(student)[0, 1]))

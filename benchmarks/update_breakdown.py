@@ -65,11 +65,8 @@ def main() -> None:
     prior = sample_actions(batch["teacher"], key, config.num_action_samples)
     next_actions = sample_actions(batch["teacher"], key, config.critic.num_next_action_samples)
     next_probs = critic_lib.mixture_probs(critic.apply(state.target_critic_params, batch["next_obs"], next_actions))
-    optimizer = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(1e-4))
-    opt_state = optimizer.init(state.critic_params)
-
     def adam_step(grads: Any, opt_state: Any, params: Any) -> Any:
-        updates, _ = optimizer.update(grads, opt_state, params)
+        updates, _ = learner._critic_opt.update(grads, opt_state, params)
         return optax.apply_updates(params, updates)
 
     parts = {
@@ -92,7 +89,7 @@ def main() -> None:
             jnp.zeros_like(next_probs), next_probs),
         "drawing N prior samples": (lambda d, k: sample_actions(d, k, config.num_action_samples),
                                     batch["teacher"], key),
-        "Adam step on the critic": (adam_step, state.critic_params, opt_state, state.critic_params),
+        "Adam step on the critic": (adam_step, state.critic_params, state.critic_opt_state, state.critic_params),
     }
     results = {name: median_ms(fn, *fn_args) for name, (fn, *fn_args) in parts.items()}
     for name, ms in results.items():

@@ -192,6 +192,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from robotime.study.grid import SWEEPABLE
+
     parser = argparse.ArgumentParser(prog="robotime", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -209,10 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_demo)
 
     p = sub.add_parser("study", help="a grid of runs over methods, one swept setting and seeds (resumes)")
-    p.add_argument("--sweep", required=True, help="the swept RunConfig field: beta, budget, offline_fraction, "
-                   "offline_batch_fraction, eta, updates_per_step, batch_size, num_samples, n_step, discount, "
-                   "actor_lr, critic_lr or an MPO bound (mpo_epsilon, mpo_epsilon_mean, mpo_epsilon_gripper, "
-                   "mpo_epsilon_std, mpo_init_alpha_std)")
+    p.add_argument("--sweep", required=True, help=f"the swept RunConfig field, one of: {', '.join(SWEEPABLE)}")
     p.add_argument("--values", nargs="+", required=True, help="the swept values")
     p.add_argument("--methods", nargs="+", required=True)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])

@@ -66,7 +66,6 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
                               f"({stored['base']}); give this grid another --out")
         study = {**study, **{k: stored[k] + [x for x in study[k] if x not in stored[k]]
                              for k in ("values", "methods", "seeds")}}
-    study["values"], study["seeds"] = sorted(study["values"]), sorted(study["seeds"])
     path.write_text(json.dumps(study, indent=2))
     return points
 
@@ -129,14 +128,16 @@ def run_points(points: Sequence[GridPoint], workers: int = 1,
 
 
 def load_study(out: str | Path) -> tuple[dict, list[dict]]:
-    """The study's description and the results of its finished points, each with the
-    swept value under ``"value"`` (read from the point's stored config)."""
+    """The study's description (values and seeds in order) and the results of its
+    finished points, each with the swept value under ``"value"`` (read from the point's
+    stored config)."""
     out = Path(out)
     path = out / STUDY_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path} does not exist: {out} is not a study directory (make one with "
                                 "'robotime study')")
     study = json.loads(path.read_text())
+    study["values"], study["seeds"] = sorted(study["values"]), sorted(study["seeds"])  # a grown study appends
     param, results = study["param"], []
     for method in study["methods"]:
         for value in study["values"]:
@@ -168,7 +169,7 @@ def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, 
 def sweep_table(study: dict, results: list[dict]) -> str:
     """Rows: methods; columns: the swept values; cells: mean ± sd of the mode policy's
     success over the finished seeds (with the seed count), then the teacher."""
-    param, values = study["param"], sorted(study["values"])
+    param, values = study["param"], study["values"]
     summary = summarise(results, lambda r: (r["method"], r["value"]))
     widths = [max(18, len(f"{param}={v}") + 2) for v in values]
     header = f"{'method':14s}" + "".join(f"{param}={v}".rjust(w) for v, w in zip(values, widths))
@@ -205,7 +206,7 @@ def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
     summary = summarise(results, lambda r: (r["method"], r["value"]))
     fig, ax = plt.subplots(figsize=(6, 4))
     for method in study["methods"]:
-        xs = [v for v in sorted(study["values"]) if (method, v) in summary]
+        xs = [v for v in study["values"] if (method, v) in summary]
         ax.errorbar(xs, [summary[(method, v)]["success_mean"] for v in xs],
                     yerr=[summary[(method, v)]["success_std"] for v in xs], marker="o", capsize=3, label=method)
     if results:
