@@ -111,7 +111,7 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
         if f.name in skip:
             continue
         flag = "--" + f.name.replace("_", "-")
-        if f.name == "hidden":
+        if f.name in ("hidden", "critic_head"):
             p.add_argument(flag, type=lambda v: tuple(int(x) for x in v.split(",")), help="layer sizes, e.g. 256,256")
         elif f.name == "beta":
             p.add_argument(flag, type=float, help="teacher share of the prior mixture (default: the method's)")

@@ -39,6 +39,9 @@ class RunConfig:
                       whatever the bound. DeepMind's values are made for runs of 10^6
                       updates. With 10 and 1e-3 the std follows the E-step: in R-MPO on
                       ministack it fell from 0.5 to 0.29 in 15,000 updates (0.35 with 1e-4).
+    hidden            layer sizes of each network's observation MLP
+    critic_head       layer sizes of the critic's action-dependent head, after the
+                      observation MLP (the action enters at its first layer)
     eval_every        evaluate every this many episodes used (and every
                       ``offline_eval_every`` gradient steps for offline-only methods)
     """
@@ -69,6 +72,7 @@ class RunConfig:
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
     hidden: tuple[int, ...] = (256, 256)
+    critic_head: tuple[int, ...] = (128,)
     eval_every: int = 50
     offline_eval_every: int = 5_000
     eval_episodes_during: int = 20
@@ -85,7 +89,10 @@ class RunConfig:
             return ConfigError(f"RunConfig.{name}={getattr(self, name)!r}: {why}")
 
         object.__setattr__(self, "triplet", str(self.triplet))
-        object.__setattr__(self, "hidden", tuple(self.hidden))
+        for name in ("hidden", "critic_head"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+            if not getattr(self, name) or min(getattr(self, name)) < 1:
+                raise bad(name, "layer sizes: at least one, each a positive integer")
         if self.task not in TASKS:
             raise bad("task", f"unknown task; choose one of {TASKS}")
         if self.triplet not in triplet_names(self.task):

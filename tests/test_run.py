@@ -14,7 +14,7 @@ import pytest
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.run.budget import updates_due
-from robotime.run.loop import train
+from robotime.run.loop import Run, train
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1)
@@ -41,10 +41,21 @@ def tiny(tmp_path, **kw) -> RunConfig:
     (dict(mpo_epsilon_std=0.0), "mpo_epsilon_std"),
     (dict(mpo_epsilon_mean=-0.01), "mpo_epsilon_mean"),
     (dict(mpo_init_alpha_std=-1.0), "mpo_init_alpha_std"),
+    (dict(critic_head=()), "critic_head"),
+    (dict(hidden=(256, 0)), "hidden"),
 ])
 def test_bad_configs_name_the_field(kwargs, field):
     with pytest.raises(ConfigError, match=field):
         RunConfig(**kwargs)
+
+
+def test_the_critic_head_sizes_reach_the_learner(tmp_path):
+    import jax
+
+    learner = Run(tiny(tmp_path, critic_head=[8, 6]), tmp_path / "run", show_progress=False)._learner()
+    params = learner.init(jax.random.PRNGKey(0)).critic_params["params"]
+    assert params["action_in"]["kernel"].shape == (5, 8) and params["hidden_0"]["kernel"].shape == (8, 6)
+    assert RunConfig.load(tmp_path / "run" / "config.json").critic_head == (8, 6)
 
 
 def test_budget_split_and_updates_due():
