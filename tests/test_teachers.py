@@ -1,5 +1,7 @@
 """Scripted teachers and the action distribution they return."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -89,3 +91,23 @@ def test_rollout_stores_behaviour_and_teacher_for_every_step():
 def test_unknown_teacher_is_a_clear_error():
     with pytest.raises(ValueError, match="mastery"):
         make_teacher("ministack", "expert", "1")
+
+
+def test_a_teacher_variant_changes_only_what_its_knob_changes():
+    """``ScriptedTeacher(name, knobs)``: placement_turn 0 is the named teacher; a turn moves
+    the place target, so the carrying commands change, and nothing before the grasp."""
+    from robotime.teachers.scripted import TEACHERS, ScriptedTeacher
+
+    env, named = MiniStackEnv(triplet="2"), ScriptedTeacher("generalization")
+    same = ScriptedTeacher("generalization", dataclasses.replace(TEACHERS["generalization"], placement_turn=0.0))
+    turned = ScriptedTeacher("generalization", dataclasses.replace(TEACHERS["generalization"], placement_turn=3.0))
+    obs, _ = env.reset(seed=3)
+    before, carrying = [], []
+    for _ in range(100):
+        (carrying if obs["proprio"][5] > 0.5 else before).append(obs)
+        obs, *_ = env.step(named(batch_obs(obs)).mode()[0])
+    assert len(carrying) > 5
+    for states, changes in ((before, False), (carrying, True)):
+        batch = {k: np.stack([s[k] for s in states]) for k in states[0]}
+        np.testing.assert_array_equal(same(batch).mean, named(batch).mean)
+        assert np.any(np.abs(turned(batch).mean - named(batch).mean) > 1e-3) == changes

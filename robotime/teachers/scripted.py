@@ -20,6 +20,8 @@ Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can 
   yaw_bias         a constant error (rad) of the grasp yaw (hurts elongated objects)
   yaw_error        amplitude (rad) of a state-dependent error in the grasp yaw
   placement_error  size (m) of a constant offset of the place target (world frame)
+  placement_turn   amplitude (rad) of a state-dependent turn of that offset's direction
+                   (0, the named teachers: always the same world-frame direction)
   release_gap      height (m) above blue's top at which red is let go
   release_error    amplitude (m) of a state-dependent extra release height (0 to this)
   slowness         state-dependent slow-down of all motion (0: none; 0.5: up to half speed),
@@ -53,6 +55,7 @@ class TeacherKnobs:
     release_error: float
     slowness: float
     arm_std: float
+    placement_turn: float = 0.0
 
 
 TEACHERS = {
@@ -88,7 +91,8 @@ def _yaw_of(quat: np.ndarray) -> float:
 
 
 DONE_HEIGHT = 0.23  # far above any approach, so a student cannot mistake waiting for approaching
-PLACEMENT_DIRECTION = np.array([np.cos(0.6), np.sin(0.6)])
+PLACEMENT_ANGLE = 0.6
+PLACEMENT_DIRECTION = np.array([np.cos(PLACEMENT_ANGLE), np.sin(PLACEMENT_ANGLE)])
 
 
 def _field(pose: np.ndarray, phase: float) -> np.ndarray:
@@ -103,10 +107,11 @@ class ScriptedTeacher:
     VERSION = 2  # raise when the behaviour changes: it keys the teacher datasets (teacher_version)
     needs_keys = ("proprio", "previous_action", "objects", "object_sizes")
 
-    def __init__(self, name: str):
+    def __init__(self, name: str, knobs: TeacherKnobs | None = None):
+        """The named teacher, or with ``knobs`` a variant of it (for studies of the teacher)."""
         if name not in TEACHERS:
             raise ValueError(f"unknown ministack teacher {name!r}; choose one of {sorted(TEACHERS)}")
-        self.name, self.knobs = name, TEACHERS[name]
+        self.name, self.knobs = name, knobs or TEACHERS[name]
 
     def __call__(self, obs: dict[str, np.ndarray]) -> ActionDistribution:
         missing = [k for k in self.needs_keys if k not in obs]
@@ -147,7 +152,11 @@ class ScriptedTeacher:
             return move(np.array([pinch[0], pinch[1], DONE_HEIGHT])), False
 
         if holding:  # carry red over blue, descend while aligned, let go at the release height
-            xy_err = blue[:2] + k.placement_error * PLACEMENT_DIRECTION - red[:2]
+            direction = PLACEMENT_DIRECTION
+            if k.placement_turn:
+                turn = PLACEMENT_ANGLE + k.placement_turn * float(_field(green, 5.3)[0])
+                direction = np.array([np.cos(turn), np.sin(turn)])
+            xy_err = blue[:2] + k.placement_error * direction - red[:2]
             err = np.linalg.norm(xy_err)
             release_gap = k.release_gap + k.release_error * (0.5 + 0.5 * _field(green, 2.9)[0])
             carry = blue_top + 0.03 + (pinch[2] - red_bottom)  # pinch height with red 3 cm above blue
