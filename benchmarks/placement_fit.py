@@ -20,7 +20,7 @@ after 500, 2000 and 5000 updates, as a long fit may overfit), and the best netwo
 mean change of predicted success when the pinch and red are moved 0.375 and 0.75 cm
 toward the centre line. With ``--blue-frame`` the network also gets red's x-y
 position in blue's frame, a feature ministack's observations lack. Writes
-``benchmarks/results/placement_fit[_blue_frame].json``.
+``benchmarks/results/placement_fit[_blue_frame].json`` (or ``--out``).
 
     python benchmarks/placement_fit.py [--episodes 1000] [--spread 0.6] [--blue-frame]
 """
@@ -116,6 +116,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--blue-frame", action="store_true",
                         help="also give the network red's x-y position in blue's frame (a feature ministack lacks)")
+    parser.add_argument("--out", type=Path, help="results file (default benchmarks/results/placement_fit[_blue_frame].json)")
     args = parser.parse_args()
     env, teacher = make_env("ministack", "2"), ScriptedTeacher("generalization")
     keys = student_keys(env.observation_space, "state") + ((BLUE_FRAME_KEY,) if args.blue_frame else ())
@@ -166,7 +167,7 @@ def main() -> None:
         if moved_by != "fit_steps":
             print(f"  network ({best} steps): state moved {moved_by} toward the centre line changes predicted "
                   f"success by {100 * change:+.1f} points")
-    path = RESULTS / f"placement_fit{'_blue_frame' if args.blue_frame else ''}.json"
+    path = args.out or RESULTS / f"placement_fit{'_blue_frame' if args.blue_frame else ''}.json"
     path.write_text(json.dumps(result, indent=2))
     print(f"wrote {path}")
 
