@@ -18,8 +18,9 @@ state at the last step before the release:
 and prints the held-out log-loss and accuracy of each against the base rate (the network
 after 500, 2000 and 5000 updates, as a long fit may overfit), and the best network fit's
 mean change of predicted success when the pinch and red are moved 0.375 and 0.75 cm
-toward the centre line. With ``--blue-frame`` the network also gets red's x-y
-position in blue's frame, a feature ministack's observations lack. Writes
+toward the centre line, beside the distance-only model's for the same move. With
+``--blue-frame`` the network also gets red's x-y position in blue's frame, a feature
+ministack's observations lack. Writes
 ``benchmarks/results/placement_fit[_blue_frame].json`` (or ``--out``).
 
     python benchmarks/placement_fit.py [--episodes 1000] [--spread 0.6] [--blue-frame]
@@ -158,6 +159,11 @@ def main() -> None:
         moved = [moved_toward_centre(s, delta * STEP_SCALE[0]) for s in held_out]
         p = jax.nn.sigmoid(apply(fits[best][1], normalizer(stack(moved, keys), keys)))
         result["network_moved"][f"{100 * delta * STEP_SCALE[0]:.3f} cm"] = float(np.mean(p - p0))
+    d0 = distances_arr[test]
+    result["distance_only_moved"] = {  # the reference: the same move, seen by the distance-only model
+        f"{100 * delta * STEP_SCALE[0]:.3f} cm": float(np.mean(
+            jax.nn.sigmoid(d_apply(d_params, np.abs(d0 - delta * STEP_SCALE[0]) * 100))
+            - jax.nn.sigmoid(d_apply(d_params, d0 * 100)))) for delta in (0.25, 0.5)}
     print(f"{result['episodes']} episodes, success {100 * result['success']:.0f} %; held-out "
           f"{len(labels) - n_train} episodes:", flush=True)
     rows = [("base rate", result["base_rate"])] + [(f"network, {k} steps", v) for k, v in result["network"].items()]
@@ -165,8 +171,9 @@ def main() -> None:
         print(f"  {name:20s} log-loss {row['log_loss']:.3f}, accuracy {100 * row['accuracy']:.0f} %")
     for moved_by, change in result["network_moved"].items():
         if moved_by != "fit_steps":
-            print(f"  network ({best} steps): state moved {moved_by} toward the centre line changes predicted "
-                  f"success by {100 * change:+.1f} points")
+            print(f"  state moved {moved_by} toward the centre line changes predicted success by "
+                  f"{100 * change:+.1f} points (network, {best} steps), "
+                  f"{100 * result['distance_only_moved'][moved_by]:+.1f} points (distance only)")
     path = args.out or RESULTS / f"placement_fit{'_blue_frame' if args.blue_frame else ''}.json"
     path.write_text(json.dumps(result, indent=2))
     print(f"wrote {path}")
