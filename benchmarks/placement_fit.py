@@ -117,7 +117,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--blue-frame", action="store_true",
                         help="also give the network red's x-y position in blue's frame (a feature ministack lacks)")
-    parser.add_argument("--out", type=Path, help="results file (default benchmarks/results/placement_fit[_blue_frame].json)")
+    parser.add_argument("--out", type=Path,
+                        help="results file (default benchmarks/results/placement_fit[_blue_frame].json)")
     args = parser.parse_args()
     env, teacher = make_env("ministack", "2"), ScriptedTeacher("generalization")
     keys = student_keys(env.observation_space, "state") + ((BLUE_FRAME_KEY,) if args.blue_frame else ())
