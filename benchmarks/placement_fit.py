@@ -18,7 +18,8 @@ state at the last step before the release:
 and prints the held-out log-loss and accuracy of each against the base rate (the network
 after 500, 2000 and 5000 updates, as a long fit may overfit), and the best network fit's
 mean change of predicted success when the pinch and red are moved 0.375 and 0.75 cm
-toward the centre line, beside the distance-only model's for the same move. With
+toward the centre line, beside the distance-only model's for the same move, and the
+inputs that fit leans on most (mean |d logit / d input| times the input's spread). With
 ``--blue-frame`` the network also gets red's x-y position in blue's frame, a feature
 ministack's observations lack. Writes
 ``benchmarks/results/placement_fit[_blue_frame].json`` (or ``--out``).
@@ -105,6 +106,24 @@ def red_in_blue_frame(obs: dict[str, np.ndarray]) -> np.ndarray:
     return np.array([np.cos(yaw) * x + np.sin(yaw) * y, -np.sin(yaw) * x + np.cos(yaw) * y], np.float32)
 
 
+def input_names(key: str, size: int) -> list[str]:
+    """Readable names of a student observation's dimensions (``env.py``'s layout)."""
+    names = {"proprio": ["pinch x", "pinch y", "pinch z", "yaw", "finger gap", "grasp flag", "sin 2 yaw", "cos 2 yaw"],
+             "objects": [f"{o} {c}" for o in ("red", "green", "blue") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+             + [f"{o} - pinch {c}" for o in ("red", "green", "blue") for c in "xyz"]
+             + [f"{o} turn {c}" for o in ("red", "green", "blue") for c in ("sin", "cos")],
+             BLUE_FRAME_KEY: ["red in blue's frame x", "red in blue's frame y"]}.get(key, [])
+    return names if len(names) == size else [f"{key} {i}" for i in range(size)]
+
+
+def saliency(model: nn.Module, params, obs: dict[str, np.ndarray], top: int = 8) -> dict[str, float]:
+    """The inputs the fit leans on: mean |d logit / d input| times the input's spread, largest first."""
+    grads = jax.grad(lambda x: jnp.sum(model.apply(params, x)))(obs)
+    rows = [(float(np.abs(np.asarray(grads[k][:, i])).mean() * obs[k][:, i].std()), name)
+            for k in obs for i, name in enumerate(input_names(k, obs[k].shape[1]))]
+    return {name: value for value, name in sorted(rows, reverse=True)[:top]}
+
+
 def stack(states: list[dict], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
     """Batched observations of ``keys``; the key ``red_in_blue_frame`` is computed from each state."""
     return {k: np.stack([red_in_blue_frame(s) if k == BLUE_FRAME_KEY else s[k] for s in states]) for k in keys}
@@ -154,6 +173,8 @@ def main() -> None:
                             args.seed)
     result["distance_only"] = scores(np.asarray(d_apply(d_params, distances_arr[test] * 100)), labels_arr[test])
     held_out = states[n_train:]
+    result["network_leans_on"] = saliency(Classifier(spec, NetworkConfig()), fits[best][1],
+                                          {k: v[test] for k, v in obs.items()})
     p0 = jax.nn.sigmoid(apply(fits[best][1], normalizer(stack(held_out, keys), keys)))
     result["network_moved"] = {"fit_steps": best}
     for delta in (0.25, 0.5):
@@ -175,6 +196,8 @@ def main() -> None:
             print(f"  state moved {moved_by} toward the centre line changes predicted success by "
                   f"{100 * change:+.1f} points (network, {best} steps), "
                   f"{100 * result['distance_only_moved'][moved_by]:+.1f} points (distance only)")
+    print(f"  the network ({best} steps) leans on: " + ", ".join(f"{name} {value:.2f}" for name, value in
+                                                                result["network_leans_on"].items()))
     path = args.out or RESULTS / f"placement_fit{'_blue_frame' if args.blue_frame else ''}.json"
     path.write_text(json.dumps(result, indent=2))
     print(f"wrote {path}")
