@@ -43,6 +43,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+from robotime.distributions import ActionDistribution
+from robotime.run.actors import rollout
 from robotime.run.evaluate import eval_seed, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers import scripted
@@ -98,25 +100,29 @@ def carrying_near_blue(obs: dict[str, np.ndarray], near: float) -> bool:
 
 
 def teacher_episode(env, teacher: scripted.ScriptedTeacher, reset_seed: int, near: float, delta: float = 0.0,
-                    shift_at: int | None = None) -> tuple[bool, int | None, list[dict], list[np.ndarray]]:
-    """One episode of the teacher's mode policy, its x-y command shifted by ``delta`` toward
-    blue's centre line at step ``shift_at`` (None: at every step carrying red near blue).
-    Returns (success, index of the last step before the release or None, observations, actions)."""
-    obs, _ = env.reset(seed=reset_seed)
-    observations, actions, done, info = [], [], False, {}
-    while not done:
-        action = teacher(batch_obs(obs)).mode()[0].copy()
-        t = len(actions)
-        if delta and (t == shift_at if shift_at is not None else carrying_near_blue(obs, near)):
+                    shift_at: int | None = None) -> tuple[bool, int | None, list[dict], np.ndarray]:
+    """One episode (``robotime.run.actors.rollout``) of the teacher's mode policy, its x-y
+    command shifted by ``delta`` toward blue's centre line at step ``shift_at`` (None: at
+    every step carrying red near blue). Returns (success, index of the last step before
+    the release or None, the observations, the actions)."""
+    steps = 0
+
+    def act(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:
+        nonlocal steps
+        dist = teacher(batch_obs(obs))
+        action = dist.mode()[0].copy()
+        if delta and (steps == shift_at if shift_at is not None else carrying_near_blue(obs, near)):
             direction = centre_direction(obs, obs["object_sizes"].reshape(3, 3)[BLUE])
             action[:2] = np.clip(action[:2] + delta * direction, -1.0, 1.0)
-        observations.append(obs)
-        actions.append(action)
-        obs, _, terminated, truncated, info = env.step(action)
-        done = terminated or truncated
+        steps += 1
+        return action, dist
+
+    episode = rollout(env, act, teacher, reset_seed, teacher_is_behaviour=True)
+    observations = [{k: v[t] for k, v in episode["obs"].items()} for t in range(len(episode["actions"]) + 1)]
+    actions = episode["actions"]
     releases = [t for t in range(1, len(actions)) if actions[t - 1][4] >= 0.5 > actions[t][4]
                 and observations[t]["proprio"][5] > 0.5]
-    return bool(info["success"]), (releases[0] - 1 if releases else None), observations, actions
+    return bool(episode["success"][-1]), (releases[0] - 1 if releases else None), observations, actions
 
 
 def critic_credit(run_dir: Path, teacher: scripted.ScriptedTeacher, episodes: int, near_blue: float) -> dict:
@@ -142,8 +148,9 @@ def critic_credit(run_dir: Path, teacher: scripted.ScriptedTeacher, episodes: in
     def q_moved(obs: dict, action: np.ndarray) -> np.ndarray:
         """Q of the action at the state and at the state moved as far as each delta would move it."""
         states = [obs] + [moved_toward_centre(obs, d * scripted.STEP_SCALE[0]) for d in DELTAS]
-        return np.array([np.asarray(q_of(run._student_obs(batch_obs(o)), jnp.asarray(action[None, None])))[0, 0]
-                         for o in states])
+        batch = {k: np.stack([o[k] for o in states]) for k in obs}
+        actions = np.repeat(action[None, None], len(states), 0)
+        return np.asarray(q_of(run._student_obs(batch), jnp.asarray(actions)))[:, 0]
 
     near_steps, last_steps, last_states, last_q = [], [], [], {True: [], False: []}
     for ep in range(episodes):
