@@ -96,6 +96,12 @@ def test_target_updates():
     online, target = {"w": jnp.ones(2)}, {"w": jnp.zeros(2)}
     polyak = critic.CriticConfig(target_update="polyak", tau=0.1)
     np.testing.assert_allclose(critic.update_target(online, target, jnp.array(1), polyak)["w"], [0.1, 0.1])
+    # leaves of several shapes keep their shapes and their own values through the raveled update
+    layers = {"b": jnp.full((3,), 2.0), "w": jnp.ones((2, 2))}
+    layers_target = {"b": jnp.zeros((3,)), "w": jnp.full((2, 2), -1.0)}
+    new = critic.update_target(layers, layers_target, jnp.array(1), polyak)
+    np.testing.assert_allclose(new["b"], [0.2, 0.2, 0.2], rtol=1e-6)
+    np.testing.assert_allclose(new["w"], np.full((2, 2), -0.8), rtol=1e-6)
     periodic = critic.CriticConfig(target_update="periodic", period=3)
     np.testing.assert_array_equal(critic.update_target(online, target, jnp.array(3), periodic)["w"], [1.0, 1.0])
     np.testing.assert_array_equal(critic.update_target(online, target, jnp.array(4), periodic)["w"], [0.0, 0.0])

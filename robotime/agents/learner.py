@@ -31,6 +31,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 
 import flax.serialization
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -53,7 +54,7 @@ from robotime.agents.objective import eqw_loss, eqw_weights
 
 Array = jax.Array
 Params = Any
-CHECKPOINT_FORMAT = 2
+CHECKPOINT_FORMAT = 3  # 3: optimiser moments raveled into one vector per network
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,19 @@ class LearnerState(NamedTuple):
 
 
 def _optimizer(learning_rate: float, max_grad_norm: float) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate))
+    """Adam after clipping the global gradient norm, on the parameters raveled into one vector.
+
+    ``optax.flatten`` keeps the moments as one vector instead of one array per layer, so
+    the step is a few large XLA kernels instead of several per layer. On XLA:CPU each
+    kernel has a fixed cost, and an R-CRR update has only a few hundred small ones (the
+    README's "Speed" has the gain). The arithmetic is the same.
+    """
+    return optax.flatten(optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate)))
+
+
+def _global_norm(tree: Params) -> Array:
+    """The L2 norm of all leaves together, on one raveled vector (one kernel, see ``_optimizer``)."""
+    return jnp.linalg.norm(jax.flatten_util.ravel_pytree(tree)[0])
 
 
 def _check_obs(obs: Mapping[str, Any], spec: ObsSpec, name: str) -> None:
@@ -283,7 +296,7 @@ class Learner:
             actor_opt_state=actor_opt_state,
         )
         metrics.setdefault("temperature", jnp.asarray(eta, jnp.float32))
-        metrics["actor_grad_norm"] = optax.tree.norm(actor_grads)
+        metrics["actor_grad_norm"] = _global_norm(actor_grads)
         if method.needs_target_actor:
             new_state = new_state._replace(target_actor_params=critic_lib.update_target(
                 new_state.actor_params, state.target_actor_params, step, cfg.critic))
@@ -299,7 +312,7 @@ class Learner:
                 target_critic_params=critic_lib.update_target(critic_params, state.target_critic_params, step, cfg.critic),
                 critic_opt_state=critic_opt_state,
             )
-            metrics["critic_grad_norm"] = optax.tree.norm(critic_grads)
+            metrics["critic_grad_norm"] = _global_norm(critic_grads)
         return new_state, metrics
 
     # ---------------------------------------------------------------- checkpoints
@@ -321,8 +334,11 @@ class Learner:
             payload = flax.serialization.msgpack_restore(data)
         except Exception as err:  # msgpack raises several unrelated types on bad input
             raise ValueError("not a robotime learner checkpoint (unreadable msgpack)") from err
-        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError("not a robotime learner checkpoint (or an unsupported format)")
+        if not isinstance(payload, dict) or "format" not in payload:
+            raise ValueError("not a robotime learner checkpoint")
+        if payload["format"] != CHECKPOINT_FORMAT:
+            raise ValueError(f"checkpoint format {payload['format']}; this version of robotime reads format "
+                             f"{CHECKPOINT_FORMAT} only")
         if payload["learner"] != self._identity():
             raise ValueError(f"checkpoint is for learner {payload['learner']}, not {self._identity()}")
         template = jax.eval_shape(self.init, jax.random.PRNGKey(0))
