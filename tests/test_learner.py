@@ -5,9 +5,7 @@ import pickle
 
 import flax.serialization
 import jax
-import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 from robotime.agents import (
@@ -146,30 +144,11 @@ def test_act_mode_and_checkpoint_roundtrip():
         learner("crr").state_from_bytes(rcrr.state_to_bytes(state))
 
 
-def test_optimizer_on_raveled_parameters_equals_per_layer_adam():
-    """The learner's optimiser (clip, then Adam, on one raveled vector) takes the same steps
-    as the per-layer chain, clipping included (the gradients' norm exceeds max_grad_norm)."""
-    from robotime.agents.learner import _optimizer
-
-    params = {"dense": {"kernel": jnp.ones((3, 4)), "bias": jnp.zeros(4)}, "scale": jnp.ones(2)}
-    per_layer = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(0.1))
-    raveled = _optimizer(0.1, 1.0)
-    a, b = per_layer.init(params), raveled.init(params)
-    pa = pb = params
-    for seed in range(3):
-        grads = jax.tree.map(lambda x: 5.0 * jax.random.normal(jax.random.PRNGKey(seed), x.shape), params)
-        ua, a = per_layer.update(grads, a, pa)
-        ub, b = raveled.update(grads, b, pb)
-        pa, pb = optax.apply_updates(pa, ua), optax.apply_updates(pb, ub)
-    for x, y in zip(jax.tree.leaves(pa), jax.tree.leaves(pb)):
-        np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6)
-
-
 def test_checkpoint_of_another_format_is_refused_by_number():
     rcrr = learner("r-crr")
     payload = flax.serialization.msgpack_restore(rcrr.state_to_bytes(rcrr.init(jax.random.PRNGKey(0))))
-    payload["format"] = 2
-    with pytest.raises(ValueError, match="checkpoint format 2; this version of robotime reads format 3"):
+    payload["format"] = 1
+    with pytest.raises(ValueError, match="checkpoint format 1; this version of robotime reads format 2"):
         rcrr.state_from_bytes(flax.serialization.msgpack_serialize(payload))
 
 

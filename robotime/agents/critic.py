@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import jax
-import jax.flatten_util
 import jax.numpy as jnp
 import optax
 import rlax
@@ -89,8 +88,6 @@ def categorical_td_loss(
 
 def update_target(online: optax.Params, target: optax.Params, step: Array, config: CriticConfig) -> optax.Params:
     """New target parameters after optimisation step ``step`` (1-based)."""
-    if config.target_update == "polyak":  # on raveled vectors: one XLA kernel instead of one per layer
-        flat_online, _ = jax.flatten_util.ravel_pytree(online)
-        flat_target, unravel = jax.flatten_util.ravel_pytree(target)
-        return unravel(optax.incremental_update(flat_online, flat_target, config.tau))
+    if config.target_update == "polyak":
+        return optax.incremental_update(online, target, config.tau)
     return optax.periodic_update(online, target, step, config.period)

@@ -31,7 +31,6 @@ from typing import Any, Mapping, NamedTuple, Sequence
 
 import flax.serialization
 import jax
-import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -54,7 +53,7 @@ from robotime.agents.objective import eqw_loss, eqw_weights
 
 Array = jax.Array
 Params = Any
-CHECKPOINT_FORMAT = 3  # 3: optimiser moments raveled into one vector per network
+CHECKPOINT_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -100,19 +99,7 @@ class LearnerState(NamedTuple):
 
 
 def _optimizer(learning_rate: float, max_grad_norm: float) -> optax.GradientTransformation:
-    """Adam after clipping the global gradient norm, on the parameters raveled into one vector.
-
-    ``optax.flatten`` keeps the moments as one vector instead of one array per layer, so
-    the step is a few large XLA kernels instead of several per layer. On XLA:CPU each
-    kernel has a fixed cost, and an R-CRR update has only a few hundred small ones (the
-    README's "Speed" has the gain). The arithmetic is the same.
-    """
-    return optax.flatten(optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate)))
-
-
-def _global_norm(tree: Params) -> Array:
-    """The L2 norm of all leaves together, on one raveled vector (one kernel, see ``_optimizer``)."""
-    return jnp.linalg.norm(jax.flatten_util.ravel_pytree(tree)[0])
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), optax.adam(learning_rate))
 
 
 def _check_obs(obs: Mapping[str, Any], spec: ObsSpec, name: str) -> None:
@@ -296,7 +283,7 @@ class Learner:
             actor_opt_state=actor_opt_state,
         )
         metrics.setdefault("temperature", jnp.asarray(eta, jnp.float32))
-        metrics["actor_grad_norm"] = _global_norm(actor_grads)
+        metrics["actor_grad_norm"] = optax.tree.norm(actor_grads)
         if method.needs_target_actor:
             new_state = new_state._replace(target_actor_params=critic_lib.update_target(
                 new_state.actor_params, state.target_actor_params, step, cfg.critic))
@@ -312,7 +299,7 @@ class Learner:
                 target_critic_params=critic_lib.update_target(critic_params, state.target_critic_params, step, cfg.critic),
                 critic_opt_state=critic_opt_state,
             )
-            metrics["critic_grad_norm"] = _global_norm(critic_grads)
+            metrics["critic_grad_norm"] = optax.tree.norm(critic_grads)
         return new_state, metrics
 
     # ---------------------------------------------------------------- checkpoints
