@@ -96,7 +96,7 @@ def test_target_updates():
     online, target = {"w": jnp.ones(2)}, {"w": jnp.zeros(2)}
     polyak = critic.CriticConfig(target_update="polyak", tau=0.1)
     np.testing.assert_allclose(critic.update_target(online, target, jnp.array(1), polyak)["w"], [0.1, 0.1])
-    # leaves of several shapes keep their shapes and their own values through the raveled update
+    # leaves of several shapes keep their shapes and their own values
     layers = {"b": jnp.full((3,), 2.0), "w": jnp.ones((2, 2))}
     layers_target = {"b": jnp.zeros((3,)), "w": jnp.full((2, 2), -1.0)}
     new = critic.update_target(layers, layers_target, jnp.array(1), polyak)
