@@ -155,7 +155,8 @@ def _study(args: argparse.Namespace) -> int:
     args.sweep = args.sweep.replace("-", "_")
     if args.sweep not in SWEEPABLE:
         raise ValueError(f"--sweep must be one of {SWEEPABLE}; got {args.sweep!r}")
-    kind = type(getattr(RunConfig(), args.sweep) or 0.0)
+    default = getattr(RunConfig(), args.sweep)
+    kind = float if default is None else type(default)  # beta's default is None
     try:
         values = [kind(v) for v in args.values]
     except ValueError:

@@ -22,6 +22,9 @@ class RunConfig:
     updates_per_step  gradient steps per environment step of the student (paper: 0.2)
     offline_updates   gradient steps of offline-only methods (BC, CRR) and of AWAC's
                       offline phase (the paper: 1M for offline methods, 500k for AWAC)
+    warmup_updates    gradient steps on the teacher episodes D alone before the first
+                      student episode, for the online methods that learn from D and B
+                      (0, the paper's setting: the student acts from its first update on)
     offline_batch_fraction  share of each batch drawn from D when D and B are mixed
     beta              prior mixture weight of the teacher (None: the method's default)
     eta               temperature of the exponential weights (KL-constrained methods,
@@ -58,6 +61,7 @@ class RunConfig:
     batch_size: int = 64
     updates_per_step: float = 1.0
     offline_updates: int = 20_000
+    warmup_updates: int = 0
     offline_batch_fraction: float = 0.5
     beta: float | None = None
     eta: float = 1.0
@@ -137,6 +141,13 @@ class RunConfig:
             raise bad("offline_fraction", f"{self.method} needs teacher episodes: use a fraction above 0")
         if method.data != "D" and self.n_online == 0:
             raise bad("offline_fraction", f"{self.method} needs student episodes: use a fraction below 1")
+        if self.warmup_updates < 0:
+            raise bad("warmup_updates", "must be 0 (no warm-up) or a positive number of gradient steps")
+        if self.warmup_updates and (method.offline_only or method.schedule is not None):
+            raise bad("warmup_updates", f"{self.method} has its own offline phase (offline_updates): "
+                                        "leave warmup_updates at 0")
+        if self.warmup_updates and self.n_offline == 0:
+            raise bad("warmup_updates", "a warm-up trains on teacher episodes: use an offline fraction above 0")
 
     def method_row(self):
         """The method-table row with this run's beta, eta and batch fraction."""

@@ -43,6 +43,10 @@ def tiny(tmp_path, **kw) -> RunConfig:
     (dict(mpo_init_alpha_std=-1.0), "mpo_init_alpha_std"),
     (dict(critic_head=()), "critic_head"),
     (dict(hidden=(256, 0)), "hidden"),
+    (dict(warmup_updates=-1), "warmup_updates"),
+    (dict(method="bc", offline_fraction=1.0, warmup_updates=10), "warmup_updates"),
+    (dict(method="awac", warmup_updates=10), "warmup_updates"),
+    (dict(method="dagger", offline_fraction=0.0, warmup_updates=10), "warmup_updates"),
 ])
 def test_bad_configs_name_the_field(kwargs, field):
     with pytest.raises(ConfigError, match=field):
@@ -85,6 +89,14 @@ def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path
     assert list((tmp_path / "run" / "tb").iterdir())
     # the same config on the same directory returns the stored result without spending anything
     assert train(config, tmp_path / "run", show_progress=False) == result
+
+
+def test_a_warm_up_trains_on_the_teacher_data_before_the_first_student_episode(tmp_path):
+    config = tiny(tmp_path, method="r-crr", budget=4, offline_fraction=0.5, updates_per_step=0.05, warmup_updates=7)
+    result = train(config, tmp_path / "run", show_progress=False)
+    assert result["gradient_steps"] == 7 + updates_due(200, 0.05)
+    acted_after = [meta["gradient_steps"] for _, meta in EpisodeStore(tmp_path / "run" / "online").episodes()]
+    assert acted_after == [7, 7 + updates_due(100, 0.05)]
 
 
 @pytest.mark.parametrize("method, fraction, reward_key", [("mpo", 0.0, "shaped_rewards"), ("r-mpo", 0.5, "rewards")])

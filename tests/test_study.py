@@ -59,6 +59,10 @@ def test_bad_grids_are_refused(tmp_path, base, param, error):
 def test_values_of_the_wrong_type_name_the_setting(tmp_path, capsys):
     assert main(["study", "--sweep", "batch_size", "--values", "0.5", "--methods", "bc", "--out", str(tmp_path)]) == 2
     assert "batch_size takes int values" in capsys.readouterr().err
+    # a setting whose default is 0 is still an integer
+    assert main(["study", "--sweep", "warmup_updates", "--values", "0.5", "--methods", "r-crr",
+                 "--out", str(tmp_path)]) == 2
+    assert "warmup_updates takes int values" in capsys.readouterr().err
 
 
 def test_report_of_a_directory_that_is_no_study_says_so(tmp_path, capsys):

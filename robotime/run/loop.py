@@ -228,7 +228,7 @@ class Run:
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
         learner = self._learner()
         state, progress = self._restore(learner)
-        offline_phase = c.offline_updates if (m.schedule is not None or m.offline_only) else 0
+        offline_phase = c.offline_updates if (m.schedule is not None or m.offline_only) else c.warmup_updates
         sampler = MixedSampler(offline, online, self._batch_fraction(learner))
         writer = SummaryWriter(str(self.out / "tb"))
         metrics_file = (self.out / "metrics.jsonl").open("a")
@@ -269,7 +269,7 @@ class Run:
             total = c.offline_updates if m.offline_only else c.n_online
             done = progress.gradient_steps if m.offline_only else len(online_eps)
             task = bar.add_task(describe(), total=total, completed=done)
-            while progress.gradient_steps < offline_phase:  # offline-only methods and AWAC's first phase
+            while progress.gradient_steps < offline_phase:  # offline-only methods, AWAC's first phase, warm-up
                 next_stop = (progress.gradient_steps // c.offline_eval_every + 1) * c.offline_eval_every
                 train_until(min(next_stop, offline_phase), task, bar)
                 if m.offline_only:
