@@ -143,7 +143,7 @@ class RunConfig:
             raise bad("offline_fraction", f"{self.method} needs student episodes: use a fraction below 1")
         if self.warmup_updates < 0:
             raise bad("warmup_updates", "must be 0 (no warm-up) or a positive number of gradient steps")
-        if self.warmup_updates and (method.offline_only or method.schedule is not None):
+        if self.warmup_updates and method.trains_offline_updates:
             raise bad("warmup_updates", f"{self.method} has its own offline phase (offline_updates): "
                                         "leave warmup_updates at 0")
         if self.warmup_updates and self.n_offline == 0:

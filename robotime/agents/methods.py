@@ -164,6 +164,12 @@ class Method:
         return self.data == "D"
 
     @property
+    def trains_offline_updates(self) -> bool:
+        """Whether the run starts with ``RunConfig.offline_updates`` steps on D: all of
+        training for offline-only methods, AWAC's first phase for the scheduled one."""
+        return self.offline_only or self.schedule is not None
+
+    @property
     def uses_teacher(self) -> bool:
         """Whether batches must carry the stored teacher distribution ``batch["teacher"]``."""
         return self.prior == "teacher" or self.beta > 0.0

@@ -228,7 +228,7 @@ class Run:
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
         learner = self._learner()
         state, progress = self._restore(learner)
-        offline_phase = c.offline_updates if (m.schedule is not None or m.offline_only) else c.warmup_updates
+        offline_phase = c.offline_updates if m.trains_offline_updates else c.warmup_updates
         sampler = MixedSampler(offline, online, self._batch_fraction(learner))
         writer = SummaryWriter(str(self.out / "tb"))
         metrics_file = (self.out / "metrics.jsonl").open("a")
