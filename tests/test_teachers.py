@@ -111,3 +111,68 @@ def test_a_teacher_variant_changes_only_what_its_knob_changes():
         batch = {k: np.stack([s[k] for s in states]) for k in states[0]}
         np.testing.assert_array_equal(same(batch).mean, named(batch).mean)
         assert np.any(np.abs(turned(batch).mean - named(batch).mean) > 1e-3) == changes
+
+
+
+def test_yaw_hold_turns_a_misaligned_grasp_where_it_is_instead_of_rising():
+    """Over red, the named teacher rises to the hover height while its grasp yaw is far
+    off; with ``yaw_hold`` it stops the descent and turns where it is (a student, which
+    must infer the yaw error from the objects' poses, then meets "hold" instead of "rise"
+    beside "descend"). An x-y error sends both back up."""
+    from robotime.teachers.scripted import TEACHERS, ScriptedTeacher, _wrap_half_pi
+
+    env, named = MiniStackEnv(triplet="2"), ScriptedTeacher("generalization")
+    holding = ScriptedTeacher("generalization", dataclasses.replace(TEACHERS["generalization"], yaw_hold=True))
+    obs, _ = env.reset(seed=0)
+    red, green = obs["objects"][:7], obs["objects"][7:14]
+    red_top = red[2] + obs["object_sizes"][2]
+    grasp_yaw = named._grasp_yaw(red, obs["object_sizes"][:3], green)
+
+    def command(teacher: ScriptedTeacher, dx: float, height: float, yaw_off: float) -> np.ndarray:
+        state = {k: v.copy() for k, v in obs.items()}
+        state["proprio"][:3] = red[:3] + [dx, 0.0, red_top + height - red[2]]
+        state["proprio"][3] = _wrap_half_pi(grasp_yaw + yaw_off)
+        state["previous_action"][:] = 0.0
+        return teacher(batch_obs(state)).mean[0]
+
+    for height in (-0.01, 0.0, 0.02):
+        for teacher in (named, holding):
+            assert command(teacher, 0.0, height, 0.0)[2] < -0.3  # aligned: descend
+            assert command(teacher, 0.02, height, 0.0)[2] > 0.3  # off in x-y: rise to the hover height
+        assert command(named, 0.0, height, 1.0)[2] > 0.3  # yaw off: the named teacher rises
+        turning = command(holding, 0.0, height, 1.0)
+        assert abs(turning[2]) < 0.05 and abs(turning[3]) > 0.5  # yaw_hold: holds the height and turns
+    assert command(holding, 0.0, 0.06, 1.0)[2] < -0.3  # above the hover height it still comes down to it
+
+
+def test_grip_lead_switches_the_gripper_before_the_arm_comes_to_rest():
+    """``grip_lead``: over red the teacher closes from that much higher, while it still
+    descends; the named teacher closes only where its descent ends."""
+    from robotime.teachers.scripted import TEACHERS, ScriptedTeacher
+
+    env, named = MiniStackEnv(triplet="2"), ScriptedTeacher("generalization")
+    leading = ScriptedTeacher("generalization", dataclasses.replace(TEACHERS["generalization"], grip_lead=0.009))
+    obs, _ = env.reset(seed=0)
+    red = obs["objects"][:7]
+    red_bottom = red[2] - obs["object_sizes"][2]
+    grasp_yaw = named._grasp_yaw(red, obs["object_sizes"][:3], obs["objects"][7:14])
+    state = {k: v.copy() for k, v in obs.items()}
+    state["proprio"][:4] = [red[0], red[1], max(red_bottom, 0.0) + 0.006 + 0.007, grasp_yaw]
+    state["previous_action"][:] = 0.0
+    assert named(batch_obs(state)).mode()[0, 4] == 0.0 and named(batch_obs(state)).mean[0, 2] < -0.3
+    assert leading(batch_obs(state)).mode()[0, 4] == 1.0 and leading(batch_obs(state)).mean[0, 2] < -0.3
+    # carrying red over blue: the release descent aims grip_lead lower; both let go at the same height
+    from robotime.teachers.scripted import PLACEMENT_DIRECTION
+
+    knobs, blue, sizes = TEACHERS["generalization"], obs["objects"][14:21], obs["object_sizes"]
+    blue_top = blue[2] + sizes[8]
+    for above, lets_go in ((0.005, False), (0.001, True)):
+        carrying = {k: v.copy() for k, v in obs.items()}
+        red_xyz = np.append(blue[:2] + knobs.placement_error * PLACEMENT_DIRECTION,
+                            blue_top + knobs.release_gap + above + sizes[2])
+        carrying["objects"][:3] = red_xyz
+        carrying["proprio"][:6] = [*red_xyz, grasp_yaw, 0.04, 1.0]
+        carrying["previous_action"][4] = 1.0
+        plain, lead = named(batch_obs(carrying)), leading(batch_obs(carrying))
+        assert plain.mode()[0, 4] == lead.mode()[0, 4] == float(not lets_go)
+        assert lead.mean[0, 2] < plain.mean[0, 2] - 0.3

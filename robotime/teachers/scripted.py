@@ -26,6 +26,16 @@ Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can 
   release_error    amplitude (m) of a state-dependent extra release height (0 to this)
   slowness         state-dependent slow-down of all motion (0: none; 0.5: up to half speed),
                    which can run the episode out of time
+Two knobs change behaviour more than quality (for studies of what students can imitate):
+  yaw_hold         over red, a grasp yaw still to turn stops the descent where the pinch
+                   is instead of sending it up to the hover height (False, the named
+                   teachers: it rises, and students, which must infer the yaw error from
+                   the objects' poses, meet "rise" beside "descend" labels there)
+  grip_lead        distance (m) by which the gripper switches before the arm reaches its
+                   target: it closes from this much higher over red, and the release
+                   descent aims this much below the height at which it lets go (0, the
+                   named teachers: both switches happen where the arm comes to rest, so a
+                   student's gripper must be past one half exactly there)
 The state-dependent errors are smooth functions of the distractor's position: fixed
 within an episode, different across episodes, a function of the observation, and
 smooth enough that a student imitating the teacher inherits them (as a student of a
@@ -56,6 +66,8 @@ class TeacherKnobs:
     slowness: float
     arm_std: float
     placement_turn: float = 0.0
+    yaw_hold: bool = False
+    grip_lead: float = 0.0
 
 
 TEACHERS = {
@@ -160,7 +172,7 @@ class ScriptedTeacher:
             err = np.linalg.norm(xy_err)
             release_gap = k.release_gap + k.release_error * (0.5 + 0.5 * _field(green, 2.9)[0])
             carry = blue_top + 0.03 + (pinch[2] - red_bottom)  # pinch height with red 3 cm above blue
-            release = blue_top + release_gap + (pinch[2] - red_bottom)
+            release = blue_top + release_gap - k.grip_lead + (pinch[2] - red_bottom)
             descend = _ramp(err, 0.012, 0.006)
             low_and_far = _ramp(red_bottom, blue_top + 0.015, blue_top + 0.005) * _ramp(err, 0.01, 0.03)
             target = np.append(pinch[:2] + (1.0 - low_and_far) * xy_err, carry + descend * (release - carry))
@@ -175,11 +187,16 @@ class ScriptedTeacher:
         grasp_z = max(red_bottom, 0.0) + 0.006
         xy_dist = np.linalg.norm(pinch[:2] - red[:2])
         yaw_err = abs(_reachable_yaw(grasp_yaw, yaw) - yaw)
-        misaligned = max(_ramp(xy_dist, 0.006, 0.014), _ramp(yaw_err, 0.15, 0.6))
+        off_xy, off_yaw = _ramp(xy_dist, 0.006, 0.014), _ramp(yaw_err, 0.15, 0.6)
+        misaligned = max(off_xy, off_yaw)
+        hover = red_top + 0.03
+        if k.yaw_hold:  # off in x-y: rise to the hover height; off in yaw: turn where it is (not above hover)
+            target_z = max(grasp_z + off_xy * (hover - grasp_z), grasp_z + off_yaw * (min(pinch[2], hover) - grasp_z))
+        else:
+            target_z = grasp_z + misaligned * (hover - grasp_z)
         low_and_far = _ramp(pinch[2], red_top + 0.015, red_top + 0.005) * _ramp(xy_dist, 0.015, 0.03)
-        target = np.append(pinch[:2] + (1.0 - low_and_far) * (red[:2] - pinch[:2]),
-                           grasp_z + misaligned * (red_top + 0.03 - grasp_z))
-        at_depth = pinch[2] < grasp_z + 0.006 and misaligned < 0.5
+        target = np.append(pinch[:2] + (1.0 - low_and_far) * (red[:2] - pinch[:2]), target_z)
+        at_depth = pinch[2] < grasp_z + 0.006 + k.grip_lead and misaligned < 0.5
         close = at_depth and (gap > 1.8 * FINGER_MAX or prev_close > 0.5)
         return move(target, grasp_yaw), close
 
