@@ -16,6 +16,18 @@ teacher's stored vertical command. A teacher whose commands there split between
 "descend" and "rise" (it rises to re-align the grasp yaw, which the student must infer
 from the objects' poses) gives labels that a regression averages to zero: the standstill.
 
+Every failed episode's end is also put in one class (``failure_ends``), from the final
+state, the student's mode action there and the teacher's:
+  waits_to_close    the gripper is open where the teacher would close it and the student
+                    keeps it open (its closing probability is below one half): at the
+                    grasp depth over red, the arm stopped at the floor
+  waits_to_release  the student holds red (grasp flag set) where the teacher would let go
+  stacked_then_lost neither, and red rested on blue at some earlier step (it fell off)
+  arm_standstill    none of these, and the arm has been still over the last ``--window`` steps
+  other             the rest (a grasp that went wrong, time run out on the way)
+The teacher switches its gripper where its arm reaches its target, so a student whose
+gripper probability there is not yet past one half stays at that target for good.
+
 Prints the counts and writes ``<run>/standstill.json``.
 
     python benchmarks/standstill.py benchmarks/results/learning/state/dagger-s0 [--episodes 100]
@@ -27,6 +39,7 @@ import argparse
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -37,11 +50,12 @@ from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.distributions import ARM_DIMS, gripper_probs, mode
 from robotime.run.evaluate import eval_seed
-from robotime.run.loop import dataset_name, load_trained
-from robotime.teachers.base import batch_obs
+from robotime.run.loop import load_trained
+from robotime.teachers.base import Teacher, batch_obs
 
-PINCH, GAP = slice(0, 3), 4  # proprio layout (robotime/tasks/ministack/env.py)
+PINCH, GAP, FLAG = slice(0, 3), 4, 5  # proprio layout (robotime/tasks/ministack/env.py)
 RED = slice(0, 3)  # objects: red's position first
+END_CLASSES = ("waits_to_close", "waits_to_release", "stacked_then_lost", "arm_standstill", "other")
 
 
 def hover_mask(proprio: np.ndarray, objects: np.ndarray, xy: float) -> np.ndarray:
@@ -49,6 +63,95 @@ def hover_mask(proprio: np.ndarray, objects: np.ndarray, xy: float) -> np.ndarra
     rel = proprio[:, PINCH] - objects[:, RED]
     is_open = proprio[:, GAP] > 0.05
     return (np.abs(rel[:, 0]) < xy) & (np.abs(rel[:, 1]) < xy) & (rel[:, 2] > 0.025) & (rel[:, 2] < 0.04) & is_open
+
+
+def end_class(student_action: np.ndarray, teacher_action: np.ndarray, proprio: np.ndarray, stacked: bool,
+              still: bool) -> str:
+    """The class of a failed episode's end (module docstring) from its final state
+    (``stacked``: red rested on blue at some step)."""
+    if teacher_action[ARM_DIMS] == 1.0 and student_action[ARM_DIMS] == 0.0 and proprio[GAP] > 0.05:
+        return "waits_to_close"
+    if teacher_action[ARM_DIMS] == 0.0 and student_action[ARM_DIMS] == 1.0 and proprio[FLAG] > 0.5:
+        return "waits_to_release"
+    if stacked:
+        return "stacked_then_lost"
+    return "arm_standstill" if still else "other"
+
+
+def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100, window: int = 20,
+             still: float = 0.05, xy: float = 0.006) -> dict:
+    """The counts of the module docstring for a finished ministack run (``teacher``: the
+    one it was trained from, when that was not the named teacher of its config)."""
+    config = RunConfig.load(run_dir / "config.json")
+    if config.task != "ministack" or config.obs_mode != "state":
+        raise SystemExit(f"{run_dir} is a {config.task}/{config.obs_mode} run; this diagnosis reads ministack's "
+                         "state layout")
+    run, learner, state = load_trained(run_dir, teacher)
+    apply = jax.jit(learner.actor.apply)
+    env, teacher = run.eval_env, run.teacher
+
+    def student(obs: dict) -> Any:
+        return apply(state.actor_params, run._student_obs(batch_obs(obs)))
+
+    failures, standstills, teacher_moves, over_red, gripper_waits = 0, 0, 0, 0, 0
+    close_probs: list[float] = []
+    ends = dict.fromkeys(END_CLASSES, 0)
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=eval_seed(config.seed, episode))
+        actions, done, info, stacked = [], False, {}, False
+        while not done:
+            action = np.asarray(mode(student(obs))[0])
+            actions.append(action)
+            obs, _, terminated, truncated, info = env.step(action)
+            done, stacked = terminated or truncated, stacked or bool(info["success"])
+        if info["success"]:
+            continue
+        failures += 1
+        tail = np.array(actions[-window:])
+        is_still = bool(np.all(np.abs(tail[:, :ARM_DIMS]) < still) and np.all(tail[:, ARM_DIMS] == tail[0, ARM_DIMS]))
+        teacher_action = teacher(batch_obs(obs)).mode()[0]
+        ends[end_class(np.asarray(mode(student(obs))[0]), teacher_action, obs["proprio"], stacked, is_still)] += 1
+        if is_still:
+            standstills += 1
+            teacher_moves += int(np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5)
+            rel = obs["proprio"][PINCH] - obs["objects"][RED]
+            over_red += int(np.linalg.norm(rel[:2]) < 0.01)
+            if teacher_action[ARM_DIMS] == 1.0 and actions[-1][ARM_DIMS] == 0.0:  # the teacher would close
+                gripper_waits += 1
+                close_probs.append(float(gripper_probs(student(obs))[0, 1]))
+
+    stores = [EpisodeStore(run.out / "online")]
+    offline_dir = run._dataset_dir()
+    if config.n_offline and offline_dir.exists():
+        stores.append(EpisodeStore(offline_dir))
+    labels = []
+    for store in stores:
+        for ep, _ in store.episodes():
+            mask = hover_mask(ep["obs"]["proprio"][:-1], ep["obs"]["objects"][:-1], xy)
+            labels.append(ep["teacher"]["mean"][mask, 2])
+    z = np.concatenate(labels) if labels else np.zeros(0)
+    return {
+        "run": str(run_dir), "episodes": episodes, "failures": failures, "failure_ends": ends,
+        "standstills": standstills, "standstills_teacher_would_move": teacher_moves,
+        "standstills_over_red": over_red, "standstills_gripper_waits": gripper_waits,
+        "gripper_waits_close_probs": close_probs, "hover_states": int(z.size),
+        "hover_teacher_descends": float(np.mean(z < -0.5)) if z.size else None,
+        "hover_teacher_rises": float(np.mean(z > 0.5)) if z.size else None,
+    }
+
+
+def report(result: dict) -> None:
+    ends = ", ".join(f"{k} {v}" for k, v in result["failure_ends"].items())
+    print(f"{result['run']}: {result['failures']}/{result['episodes']} evaluation episodes failed; they end: {ends}. "
+          f"{result['standstills']} end in a standstill ({result['standstills_over_red']} with the pinch within 1 cm "
+          f"of red in x-y); at {result['standstills_teacher_would_move']} of those final states the teacher would "
+          f"move (some |arm command| > 0.5); in {result['standstills_gripper_waits']} the student holds the gripper "
+          f"open where the teacher would close it (closing probabilities "
+          f"{np.round(result['gripper_waits_close_probs'], 2).tolist()})")
+    if result["hover_states"]:
+        print(f"teacher's vertical command at {result['hover_states']} stored hover states over red: descend "
+              f"(< -0.5) {100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) "
+              f"{100 * result['hover_teacher_rises']:.0f} %")
 
 
 def main() -> None:
@@ -59,65 +162,8 @@ def main() -> None:
     parser.add_argument("--still", type=float, default=0.05, help="largest |arm command| of a still step")
     parser.add_argument("--xy", type=float, default=0.006, help="x-y radius (m) of a hover state over red")
     args = parser.parse_args()
-    config = RunConfig.load(args.run / "config.json")
-    if config.task != "ministack" or config.obs_mode != "state":
-        raise SystemExit(f"{args.run} is a {config.task}/{config.obs_mode} run; this diagnosis reads ministack's "
-                         "state layout")
-    run, learner, state = load_trained(args.run)
-    apply = jax.jit(learner.actor.apply)
-    env, teacher = run.eval_env, run.teacher
-
-    failures, standstills, teacher_moves, over_red, gripper_waits = 0, 0, 0, 0, 0
-    close_probs = []
-    for episode in range(args.episodes):
-        obs, _ = env.reset(seed=eval_seed(config.seed, episode))
-        actions, done, info = [], False, {}
-        while not done:
-            action = np.asarray(mode(apply(state.actor_params, run._student_obs(batch_obs(obs))))[0])
-            actions.append(action)
-            obs, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-        if info["success"]:
-            continue
-        failures += 1
-        tail = np.array(actions[-args.window:])
-        if np.all(np.abs(tail[:, :ARM_DIMS]) < args.still) and np.all(tail[:, ARM_DIMS] == tail[0, ARM_DIMS]):
-            standstills += 1
-            teacher_action = teacher(batch_obs(obs)).mode()[0]
-            teacher_moves += int(np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5)
-            rel = obs["proprio"][PINCH] - obs["objects"][RED]
-            over_red += int(np.linalg.norm(rel[:2]) < 0.01)
-            if teacher_action[ARM_DIMS] == 1.0 and actions[-1][ARM_DIMS] == 0.0:  # the teacher would close
-                gripper_waits += 1
-                student = apply(state.actor_params, run._student_obs(batch_obs(obs)))
-                close_probs.append(float(gripper_probs(student)[0, 1]))
-
-    stores = [EpisodeStore(run.out / "online")]
-    offline_dir = Path(config.dataset_cache) / dataset_name(config)
-    if config.n_offline and offline_dir.exists():
-        stores.append(EpisodeStore(offline_dir))
-    labels = []
-    for store in stores:
-        for ep, _ in store.episodes():
-            mask = hover_mask(ep["obs"]["proprio"][:-1], ep["obs"]["objects"][:-1], args.xy)
-            labels.append(ep["teacher"]["mean"][mask, 2])
-    z = np.concatenate(labels) if labels else np.zeros(0)
-    result = {
-        "run": str(args.run), "episodes": args.episodes, "failures": failures, "standstills": standstills,
-        "standstills_teacher_would_move": teacher_moves, "standstills_over_red": over_red,
-        "standstills_gripper_waits": gripper_waits, "gripper_waits_close_probs": close_probs,
-        "hover_states": int(z.size),
-        "hover_teacher_descends": float(np.mean(z < -0.5)) if z.size else None,
-        "hover_teacher_rises": float(np.mean(z > 0.5)) if z.size else None,
-    }
-    print(f"{args.run}: {failures}/{args.episodes} evaluation episodes failed; {standstills} of them end in a "
-          f"standstill ({over_red} with the pinch within 1 cm of red in x-y); at {teacher_moves} of those final "
-          f"states the teacher would move (some |arm command| > 0.5); in {gripper_waits} the student holds the "
-          f"gripper open where the teacher would close it (closing probabilities "
-          f"{np.round(close_probs, 2).tolist()})")
-    if z.size:
-        print(f"teacher's vertical command at {z.size} stored hover states over red: descend (< -0.5) "
-              f"{100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) {100 * result['hover_teacher_rises']:.0f} %")
+    result = diagnose(args.run, None, args.episodes, args.window, args.still, args.xy)
+    report(result)
     (args.run / "standstill.json").write_text(json.dumps(result, indent=2))
     print(f"wrote {args.run / 'standstill.json'}")
 

@@ -14,7 +14,7 @@ import pytest
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.run.budget import updates_due
-from robotime.run.loop import Run, train
+from robotime.run.loop import Run, load_trained, train
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1)
@@ -186,6 +186,9 @@ def test_a_users_teacher_keeps_its_data_in_the_run_directory(tmp_path):
     train(config, tmp_path / "run", teacher=ScriptedTeacher("mastery"), show_progress=False)
     assert not (tmp_path / "datasets").exists()  # nothing under the named teacher's cache key
     assert EpisodeStore(tmp_path / "run" / "offline").spec["teacher_version"] == "custom"
+    teacher = ScriptedTeacher("mastery")
+    run, _, _ = load_trained(tmp_path / "run", teacher)  # loaded again with that teacher: the same data
+    assert run.teacher is teacher and run._dataset_dir() == tmp_path / "run" / "offline"
 
 
 def test_another_config_in_the_same_directory_is_refused(tmp_path):

@@ -349,11 +349,12 @@ class Run:
         return state, progress
 
 
-def load_trained(out: str | Path) -> tuple[Run, Learner, LearnerState]:
+def load_trained(out: str | Path, teacher: Teacher | None = None) -> tuple[Run, Learner, LearnerState]:
     """A finished (or checkpointed) run directory, ready to act: the run with its
-    normaliser, its learner and the learner state of its last checkpoint."""
+    normaliser, its learner and the learner state of its last checkpoint. A run trained
+    from a teacher of one's own (``train(..., teacher=...)``) needs that teacher again."""
     out = Path(out)
-    run = Run(RunConfig.load(out / "config.json"), out, show_progress=False)
+    run = Run(RunConfig.load(out / "config.json"), out, teacher=teacher, show_progress=False)
     learner = run._learner()
     state = learner.state_from_bytes((out / CHECKPOINT).read_bytes())
     run.normalizer = ObsNormalizer.load(out / "normalizer.json")
