@@ -26,7 +26,8 @@ Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can 
   release_error    amplitude (m) of a state-dependent extra release height (0 to this)
   slowness         state-dependent slow-down of all motion (0: none; 0.5: up to half speed),
                    which can run the episode out of time
-Two knobs change behaviour more than quality (for studies of what students can imitate):
+Two knobs change how it behaves, for studies of what students can imitate
+(``benchmarks/teacher_variant.py``):
   yaw_hold         over red, a grasp yaw still to turn stops the descent where the pinch
                    is instead of sending it up to the hover height (False, the named
                    teachers: it rises, and students, which must infer the yaw error from
@@ -35,7 +36,8 @@ Two knobs change behaviour more than quality (for studies of what students can i
                    target: it closes from this much higher over red, and the release
                    descent aims this much below the height at which it lets go (0, the
                    named teachers: both switches happen where the arm comes to rest, so a
-                   student's gripper must be past one half exactly there)
+                   student's gripper must be past one half exactly there); it also makes
+                   the teacher itself better
 The state-dependent errors are smooth functions of the distractor's position: fixed
 within an episode, different across episodes, a function of the observation, and
 smooth enough that a student imitating the teacher inherits them (as a student of a
