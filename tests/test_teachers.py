@@ -113,7 +113,6 @@ def test_a_teacher_variant_changes_only_what_its_knob_changes():
         assert np.any(np.abs(turned(batch).mean - named(batch).mean) > 1e-3) == changes
 
 
-
 def test_yaw_hold_turns_a_misaligned_grasp_where_it_is_instead_of_rising():
     """Over red, the named teacher rises to the hover height while its grasp yaw is far
     off; with ``yaw_hold`` it stops the descent and turns where it is (a student, which
