@@ -27,13 +27,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 
 from placement_credit import critic_credit, print_critic  # beside this script
-from robotime.agents.methods import get_method
-from robotime.config import RunConfig
-from robotime.run.loop import train
+from teacher_variant import train_variant
 from robotime.teachers import scripted
-
-SETTINGS = dict(task="ministack", triplet="2", teacher="generalization", batch_size=256, updates_per_step=1.0,
-                offline_updates=15_000, eval_episodes=100)
 
 
 def main() -> None:
@@ -46,13 +41,7 @@ def main() -> None:
     args = parser.parse_args()
     knobs = dataclasses.replace(scripted.TEACHERS["generalization"], placement_turn=args.turn)
     teacher = scripted.ScriptedTeacher("generalization", knobs)
-    offline_only = get_method(args.method).data == "D"
-    config = RunConfig(**SETTINGS, method=args.method, seed=args.seed, budget=args.budget,
-                       offline_fraction=1.0 if offline_only else 0.5)
-    result = train(config, args.out, teacher=teacher)
-    print(f"{args.method}: success {100 * result['final_success']:.0f} % (sampled "
-          f"{100 * result['final_sampled_success']:.0f} %) against the variant teacher's "
-          f"{100 * result['teacher_success']:.0f} %", flush=True)
+    result = train_variant(teacher, args.method, args.seed, args.budget, args.out)
     critic = critic_credit(args.out, teacher, 30, 0.035)
     print_critic(critic)
     summary = {"turn": args.turn, "method": args.method, "seed": args.seed, "budget": args.budget,

@@ -109,8 +109,8 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         failures += 1
         tail = np.array(actions[-window:])
         is_still = bool(np.all(np.abs(tail[:, :ARM_DIMS]) < still) and np.all(tail[:, ARM_DIMS] == tail[0, ARM_DIMS]))
-        teacher_action = teacher(batch_obs(obs)).mode()[0]
-        ends[end_class(np.asarray(mode(student(obs))[0]), teacher_action, obs["proprio"], stacked, is_still)] += 1
+        teacher_action, final = teacher(batch_obs(obs)).mode()[0], student(obs)
+        ends[end_class(np.asarray(mode(final)[0]), teacher_action, obs["proprio"], stacked, is_still)] += 1
         if is_still:
             standstills += 1
             teacher_moves += int(np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5)
@@ -118,7 +118,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
             over_red += int(np.linalg.norm(rel[:2]) < 0.01)
             if teacher_action[ARM_DIMS] == 1.0 and actions[-1][ARM_DIMS] == 0.0:  # the teacher would close
                 gripper_waits += 1
-                close_probs.append(float(gripper_probs(student(obs))[0, 1]))
+                close_probs.append(float(gripper_probs(final)[0, 1]))
 
     stores = [EpisodeStore(run.out / "online")]
     offline_dir = run._dataset_dir()

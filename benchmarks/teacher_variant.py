@@ -33,10 +33,23 @@ SETTINGS = dict(task="ministack", triplet="2", batch_size=256, updates_per_step=
                 eval_episodes=100)
 
 
+def train_variant(teacher: scripted.ScriptedTeacher, method: str, seed: int, budget: int, out: Path) -> dict:
+    """One run with SETTINGS from a variant of a named teacher (offline fraction 1 for the
+    offline-only methods, else 0.5); prints and returns its ``result.json``."""
+    offline_only = get_method(method).offline_only
+    config = RunConfig(**SETTINGS, teacher=teacher.name, method=method, seed=seed, budget=budget,
+                       offline_fraction=1.0 if offline_only else 0.5)
+    result = train(config, out, teacher=teacher)
+    print(f"{method} from {teacher.knobs}: success {100 * result['final_success']:.0f} % (sampled "
+          f"{100 * result['final_sampled_success']:.0f} %) against the variant teacher's "
+          f"{100 * result['teacher_success']:.0f} %", flush=True)
+    return result
+
+
 def parse_knob(text: str, base: scripted.TeacherKnobs) -> tuple[str, object]:
     """``name=value`` of a TeacherKnobs field, the value converted to the field's type."""
     name, sep, value = text.partition("=")
-    fields = {f.name: f for f in dataclasses.fields(base)}
+    fields = {f.name for f in dataclasses.fields(base)}
     if not sep or name not in fields:
         raise SystemExit(f"--knob takes name=value with a name among {sorted(fields)}; got {text!r}")
     if isinstance(getattr(base, name), bool):
@@ -58,13 +71,7 @@ def main() -> None:
     base = scripted.TEACHERS[args.teacher]
     knobs = dict(parse_knob(k, base) for k in args.knob)
     teacher = scripted.ScriptedTeacher(args.teacher, dataclasses.replace(base, **knobs))
-    offline_only = get_method(args.method).offline_only
-    config = RunConfig(**SETTINGS, teacher=args.teacher, method=args.method, seed=args.seed, budget=args.budget,
-                       offline_fraction=1.0 if offline_only else 0.5)
-    result = train(config, args.out, teacher=teacher)
-    print(f"{args.method} from {args.teacher} with {knobs}: success {100 * result['final_success']:.0f} % (sampled "
-          f"{100 * result['final_sampled_success']:.0f} %) against the variant teacher's "
-          f"{100 * result['teacher_success']:.0f} %", flush=True)
+    result = train_variant(teacher, args.method, args.seed, args.budget, args.out)
     ends = diagnose(args.out, teacher)
     report(ends)
     summary = {"teacher": args.teacher, "knobs": knobs, "method": args.method, "seed": args.seed,
