@@ -1,5 +1,6 @@
 """The budgeted run: config validation, budget accounting, results, resume after a kill."""
 
+import dataclasses
 import json
 import re
 import signal
@@ -197,6 +198,13 @@ def test_another_config_in_the_same_directory_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="another run"):
         train(tiny(tmp_path, method="crr", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "r",
               show_progress=False)
+
+    # beta None is the method's own beta: naming it is the same run, another value is not
+    config = tiny(tmp_path, method="r-crr", budget=2, offline_fraction=0.5, updates_per_step=0.05)
+    train(config, tmp_path / "b", show_progress=False)
+    train(dataclasses.replace(config, beta=0.75), tmp_path / "b", show_progress=False)
+    with pytest.raises(ConfigError, match="another run.*'beta': \\(0.75, 0.5\\)"):
+        train(dataclasses.replace(config, beta=0.5), tmp_path / "b", show_progress=False)
 
 
 def test_a_killed_run_resumes_with_the_budget_accounted_exactly(tmp_path):

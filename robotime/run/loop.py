@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -108,10 +109,11 @@ class Run:
         self.out.mkdir(parents=True, exist_ok=True)
         path = self.out / "config.json"
         if path.exists():
-            stored = RunConfig.load(path)
-            if stored != self.config:
-                diff = {k: (v, self.config.to_dict()[k]) for k, v in stored.to_dict().items()
-                        if v != self.config.to_dict()[k]}
+            # beta None stands for the method's own: compare the beta each run trains with.
+            stored, given = (dataclasses.replace(c, beta=c.method_row().beta)
+                             for c in (RunConfig.load(path), self.config))
+            if stored != given:
+                diff = {k: (v, given.to_dict()[k]) for k, v in stored.to_dict().items() if v != given.to_dict()[k]}
                 raise ConfigError(f"{self.out} holds another run (fields differ, stored vs given: {diff}); "
                                   "resume it with the same settings or choose another --out")
         else:
