@@ -19,9 +19,9 @@ checkpoint and the gradient steps due are recomputed from the environment steps.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
-import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
