@@ -2,9 +2,9 @@
 
 A variant changes knobs of ``robotime.teachers.scripted.TeacherKnobs`` (``--knob
 yaw_hold=true``, repeatable) of the named teacher. The run uses the β ablation's settings
-(triplet 2, budget 300, batch 256, one update per step, 15,000 offline updates, 100
-evaluation episodes), through the Python API, so the variant's episodes and evaluations
-stay in the run directory. It then classifies how the failed evaluation episodes end,
+(triplet 2 unless ``--triplet``, budget 300, batch 256, one update per step, 15,000
+offline updates, 100 evaluation episodes), through the Python API, so the variant's
+episodes and evaluations stay in the run directory. It then classifies how the failed evaluation episodes end,
 as ``benchmarks/standstill.py`` does, against the variant, and writes
 ``<out>/teacher_variant.json``. Run again on a finished directory, it only redoes the
 diagnosis.
@@ -29,15 +29,16 @@ from robotime.config import RunConfig
 from robotime.run.loop import train
 from robotime.teachers import scripted
 
-SETTINGS = dict(task="ministack", triplet="2", batch_size=256, updates_per_step=1.0, offline_updates=15_000,
+SETTINGS = dict(task="ministack", batch_size=256, updates_per_step=1.0, offline_updates=15_000,
                 eval_episodes=100)
 
 
-def train_variant(teacher: scripted.ScriptedTeacher, method: str, seed: int, budget: int, out: Path) -> dict:
+def train_variant(teacher: scripted.ScriptedTeacher, method: str, seed: int, budget: int, out: Path,
+                  triplet: str = "2") -> dict:
     """One run with SETTINGS from a variant of a named teacher (offline fraction 1 for the
     offline-only methods, else 0.5); prints and returns its ``result.json``."""
     offline_only = get_method(method).offline_only
-    config = RunConfig(**SETTINGS, teacher=teacher.name, method=method, seed=seed, budget=budget,
+    config = RunConfig(**SETTINGS, triplet=triplet, teacher=teacher.name, method=method, seed=seed, budget=budget,
                        offline_fraction=1.0 if offline_only else 0.5)
     result = train(config, out, teacher=teacher)
     print(f"{method} from {teacher.knobs}: success {100 * result['final_success']:.0f} % (sampled "
@@ -66,12 +67,13 @@ def main() -> None:
     parser.add_argument("--method", default="r-crr")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--budget", type=int, default=300)
+    parser.add_argument("--triplet", default="2")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     base = scripted.TEACHERS[args.teacher]
     knobs = dict(parse_knob(k, base) for k in args.knob)
     teacher = scripted.ScriptedTeacher(args.teacher, dataclasses.replace(base, **knobs))
-    result = train_variant(teacher, args.method, args.seed, args.budget, args.out)
+    result = train_variant(teacher, args.method, args.seed, args.budget, args.out, args.triplet)
     ends = diagnose(args.out, teacher)
     report(ends)
     summary = {"teacher": args.teacher, "knobs": knobs, "method": args.method, "seed": args.seed,
