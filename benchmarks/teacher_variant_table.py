@@ -22,7 +22,8 @@ from pathlib import Path
 import gymnasium as gym
 
 from teacher_variant import parse_knob  # beside this script
-from robotime.run.evaluate import Policy, evaluate_in_parallel
+from robotime.cli import teacher_table
+from robotime.run.evaluate import Policy
 from robotime.tasks.registry import make_env, test_triplets
 from robotime.teachers import scripted
 from robotime.teachers.base import batch_obs
@@ -44,14 +45,8 @@ def main() -> None:
     args = parser.parse_args()
     base = scripted.TEACHERS[args.teacher]
     knobs = dataclasses.replace(base, **dict(parse_knob(k, base) for k in args.knob))
-    per_triplet = {}
-    for triplet in test_triplets("ministack"):
-        result = evaluate_in_parallel(partial(variant_policy, args.teacher, knobs, triplet), args.episodes,
-                                      workers=args.workers, description=f"triplet {triplet}", show_progress=False)
-        per_triplet[triplet] = result.as_dict()
-        lo, hi = result.ci95
-        print(f"triplet {triplet}: success {100 * result.success:5.1f} %  (95 % CI {100 * lo:.1f}-{100 * hi:.1f}, "
-              f"any step {100 * result.any_step_success:.1f} %, {args.episodes} episodes)", flush=True)
+    per_triplet = teacher_table(partial(variant_policy, args.teacher, knobs), test_triplets("ministack"),
+                                args.episodes, workers=args.workers, show_progress=False)
     weakest = min(per_triplet, key=lambda t: per_triplet[t]["success"])
     print(f"weakest: triplet {weakest}")
     out = {"task": "ministack", "teacher": args.teacher, "knobs": dataclasses.asdict(knobs),

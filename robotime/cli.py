@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -26,28 +27,39 @@ def teacher_policy(task: str, teacher: str, triplet: str):
     return make_env(task, triplet, obs_mode="state"), lambda o: act(batch_obs(o)).mode()[0]
 
 
-def _teacher_eval(args: argparse.Namespace) -> int:
+def teacher_table(policy_for: Callable[[str], tuple[Any, Callable]], triplets: Sequence[str], episodes: int,
+                  seed: int = 0, workers: int = 1, label: str = "teacher", show_progress: bool = True) -> dict:
+    """Success of a teacher's mode actions per triplet, ``{triplet: EvalResult.as_dict()}``,
+    printing a line per triplet. ``policy_for(triplet) -> (env, policy)``; with ``workers``
+    > 1 it must be picklable (a ``functools.partial`` of a module-level function)."""
     from functools import partial
 
     from robotime.run.evaluate import evaluate, evaluate_in_parallel
-    from robotime.tasks.registry import test_triplets
 
-    triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
     per_triplet = {}
     for triplet in triplets:
-        description = f"{args.teacher} on triplet {triplet}"
-        if args.workers > 1:
-            result = evaluate_in_parallel(partial(teacher_policy, args.task, args.teacher, triplet), args.episodes,
-                                          seed=args.seed, workers=args.workers, description=description,
-                                          show_progress=not args.quiet)
+        description = f"{label} on triplet {triplet}"
+        if workers > 1:
+            result = evaluate_in_parallel(partial(policy_for, triplet), episodes, seed=seed, workers=workers,
+                                          description=description, show_progress=show_progress)
         else:
-            env, policy = teacher_policy(args.task, args.teacher, triplet)
-            result = evaluate(env, policy, args.episodes, seed=args.seed, description=description,
-                              show_progress=not args.quiet)
+            env, policy = policy_for(triplet)
+            result = evaluate(env, policy, episodes, seed=seed, description=description, show_progress=show_progress)
         per_triplet[triplet] = result.as_dict()
         lo, hi = result.ci95
         print(f"triplet {triplet}: success {100 * result.success:5.1f} %  (95 % CI {100 * lo:.1f}-{100 * hi:.1f}, "
-              f"any step {100 * result.any_step_success:.1f} %, {args.episodes} episodes)")
+              f"any step {100 * result.any_step_success:.1f} %, {episodes} episodes)", flush=True)
+    return per_triplet
+
+
+def _teacher_eval(args: argparse.Namespace) -> int:
+    from functools import partial
+
+    from robotime.tasks.registry import test_triplets
+
+    triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
+    per_triplet = teacher_table(partial(teacher_policy, args.task, args.teacher), triplets, args.episodes,
+                                args.seed, args.workers, args.teacher, not args.quiet)
     if args.json:
         out = {"task": args.task, "teacher": args.teacher, "episodes": args.episodes, "per_triplet": per_triplet}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
