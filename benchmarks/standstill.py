@@ -39,8 +39,6 @@ import argparse
 import json
 import os
 from pathlib import Path
-from typing import Any
-
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import jax
@@ -48,7 +46,8 @@ import numpy as np
 
 from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
-from robotime.distributions import ARM_DIMS, gripper_probs, mode
+from robotime.distributions import ARM_DIMS, ActionDistribution, gripper_probs, mode
+from robotime.run.actors import rollout
 from robotime.run.evaluate import eval_seed
 from robotime.run.loop import load_trained
 from robotime.teachers.base import Teacher, batch_obs
@@ -90,33 +89,32 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
     apply = jax.jit(learner.actor.apply)
     env, teacher = run.eval_env, run.teacher
 
-    def student(obs: dict) -> Any:
-        return apply(state.actor_params, run._student_obs(batch_obs(obs)))
+    def student(obs: dict) -> dict[str, np.ndarray]:
+        return jax.device_get(apply(state.actor_params, run._student_obs(batch_obs(obs))))
+
+    def act(obs: dict) -> tuple[np.ndarray, ActionDistribution]:
+        params = student(obs)
+        return mode(params)[0], ActionDistribution.from_params(params)
 
     failures, standstills, teacher_moves, over_red, gripper_waits = 0, 0, 0, 0, 0
     close_probs: list[float] = []
     ends = dict.fromkeys(END_CLASSES, 0)
     for episode in range(episodes):
-        obs, _ = env.reset(seed=eval_seed(config.seed, episode))
-        actions, done, info, stacked = [], False, {}, False
-        while not done:
-            action = np.asarray(mode(student(obs))[0])
-            actions.append(action)
-            obs, _, terminated, truncated, info = env.step(action)
-            done, stacked = terminated or truncated, stacked or bool(info["success"])
-        if info["success"]:
+        ep = rollout(env, act, teacher, eval_seed(config.seed, episode))
+        if ep["success"][-1]:
             continue
         failures += 1
-        tail = np.array(actions[-window:])
+        obs = {k: v[-1] for k, v in ep["obs"].items()}
+        tail = ep["actions"][-window:]
         is_still = bool(np.all(np.abs(tail[:, :ARM_DIMS]) < still) and np.all(tail[:, ARM_DIMS] == tail[0, ARM_DIMS]))
         teacher_action, final = teacher(batch_obs(obs)).mode()[0], student(obs)
-        ends[end_class(np.asarray(mode(final)[0]), teacher_action, obs["proprio"], stacked, is_still)] += 1
+        ends[end_class(mode(final)[0], teacher_action, obs["proprio"], bool(ep["success"].any()), is_still)] += 1
         if is_still:
             standstills += 1
             teacher_moves += int(np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5)
             rel = obs["proprio"][PINCH] - obs["objects"][RED]
             over_red += int(np.linalg.norm(rel[:2]) < 0.01)
-            if teacher_action[ARM_DIMS] == 1.0 and actions[-1][ARM_DIMS] == 0.0:  # the teacher would close
+            if teacher_action[ARM_DIMS] == 1.0 and tail[-1, ARM_DIMS] == 0.0:  # the teacher would close
                 gripper_waits += 1
                 close_probs.append(float(gripper_probs(final)[0, 1]))
 
