@@ -76,11 +76,9 @@ def main() -> None:
     result = train_variant(teacher, args.method, args.seed, args.budget, args.out, args.triplet)
     ends = diagnose(args.out, teacher)
     report(ends)
-    summary = {"teacher": args.teacher, "knobs": knobs, "method": args.method, "seed": args.seed,
-               "budget": args.budget, **{k: result[k] for k in ("final_success", "final_sampled_success",
-                                                                "teacher_success", "online_student_success",
-                                                                "wall_seconds")},
-               "diagnosis": ends}
+    kept = ("final_success", "final_sampled_success", "teacher_success", "online_student_success", "wall_seconds")
+    summary = {"teacher": args.teacher, "knobs": knobs, "triplet": args.triplet, "method": args.method,
+               "seed": args.seed, "budget": args.budget, **{k: result[k] for k in kept}, "diagnosis": ends}
     (args.out / "teacher_variant.json").write_text(json.dumps(summary, indent=2))
     print(f"wrote {args.out / 'teacher_variant.json'}")
 
