@@ -9,6 +9,9 @@ from pathlib import Path
 from typing import Any
 
 
+STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
+
+
 class ConfigError(ValueError):
     """A run configuration that cannot work; the message names the field and the fix."""
 
@@ -42,6 +45,11 @@ class RunConfig:
                       whatever the bound. DeepMind's values are made for runs of 10^6
                       updates. With 10 and 1e-3 the std follows the E-step: in R-MPO on
                       ministack it fell from 0.5 to 0.29 in 15,000 updates (0.35 with 1e-4).
+    student_previous_action  what of its previous action the student observes: "none"
+                      (against the copycat problem: a student imitating a smooth teacher
+                      learns to repeat its last action), "gripper" (only its last component,
+                      the gripper command, which the teacher's close decision reads), "all"
+                      (the whole vector)
     hidden            layer sizes of each network's observation MLP
     critic_head       layer sizes of the critic's action-dependent head, after the
                       observation MLP (the action enters at its first layer)
@@ -75,6 +83,7 @@ class RunConfig:
     n_step: int = 5
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
+    student_previous_action: str = "none"
     hidden: tuple[int, ...] = (256, 256)
     critic_head: tuple[int, ...] = (128,)
     eval_every: int = 50
@@ -107,6 +116,8 @@ class RunConfig:
             raise bad("method", f"unknown method; choose one of {sorted(METHODS)}")
         if self.obs_mode not in ("state", "vision"):
             raise bad("obs_mode", "the student observes 'state' or 'vision' (cameras + proprioception)")
+        if self.student_previous_action not in STUDENT_PREVIOUS_ACTION:
+            raise bad("student_previous_action", f"choose one of {STUDENT_PREVIOUS_ACTION}")
         if self.budget < 1:
             raise bad("budget", "the budget is a number of episodes, at least 1")
         if not 0.0 <= self.offline_fraction <= 1.0:

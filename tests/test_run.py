@@ -48,6 +48,7 @@ def tiny(tmp_path, **kw) -> RunConfig:
     (dict(method="bc", offline_fraction=1.0, warmup_updates=10), "warmup_updates"),
     (dict(method="awac", warmup_updates=10), "warmup_updates"),
     (dict(method="dagger", offline_fraction=0.0, warmup_updates=10), "warmup_updates"),
+    (dict(student_previous_action="arm"), "student_previous_action"),
 ])
 def test_bad_configs_name_the_field(kwargs, field):
     with pytest.raises(ConfigError, match=field):
@@ -61,6 +62,23 @@ def test_the_critic_head_sizes_reach_the_learner(tmp_path):
     params = learner.init(jax.random.PRNGKey(0)).critic_params["params"]
     assert params["action_in"]["kernel"].shape == (5, 8) and params["hidden_0"]["kernel"].shape == (8, 6)
     assert RunConfig.load(tmp_path / "run" / "config.json").critic_head == (8, 6)
+
+
+@pytest.mark.parametrize("seen, width", [("none", None), ("gripper", 1), ("all", 5)])
+def test_the_student_sees_of_its_previous_action_what_the_config_says(tmp_path, seen, width):
+    config = tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=3,
+                  student_previous_action=seen)
+    train(config, tmp_path / "run", show_progress=False)
+    run, learner, _ = load_trained(tmp_path / "run")
+    fields = {f.key: f.shape for f in learner.spec}
+    assert fields.get("previous_action") == (None if width is None else (width,))
+    obs, _ = run.env.reset(seed=0)
+    obs, *_ = run.env.step(np.array([0.5, -0.5, 0.2, 0.1, 1.0], np.float32))
+    student = run._student_obs({k: v[None] for k, v in obs.items()})
+    assert {k: v.shape[1:] for k, v in student.items() if v.ndim == 2} == fields
+    if seen == "gripper":  # the gripper command, 1, normalised as in the full vector
+        expected = (1.0 - run.normalizer.mean["previous_action"][-1]) / run.normalizer.std["previous_action"][-1]
+        np.testing.assert_allclose(student["previous_action"][0], [expected], rtol=1e-5)
 
 
 def test_budget_split_and_updates_due():

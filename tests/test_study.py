@@ -37,6 +37,16 @@ def test_a_beta_study_runs_every_point_once_and_reports_from_disk(tmp_path, caps
     assert sorted(r["value"] for r in results) == [0.0, 1.0]
 
 
+def test_a_study_of_named_choices_reports_and_plots_them(tmp_path):
+    out = tmp_path / "seen"
+    assert main(["study", "--sweep", "student_previous_action", "--values", "none", "gripper", "--methods", "bc",
+                 "--seeds", "0", "--out", str(out), "--dataset-cache", str(tmp_path / "datasets"), *TINY_ARGS,
+                 "--offline-fraction", "1.0"]) == 0
+    table = (out / "table.txt").read_text()
+    assert "student_previous_action=none" in table and "student_previous_action=gripper" in table
+    assert (out / "success_vs_student_previous_action.png").stat().st_size > 0
+
+
 def test_unfinished_points_show_as_missing(tmp_path):
     points = make_grid({"budget": 2, "dataset_cache": str(tmp_path / "d")}, ["r-crr", "r-mpo"], "beta",
                        [0.1], [0, 1], tmp_path / "s")

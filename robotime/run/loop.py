@@ -54,22 +54,30 @@ from robotime.teachers.registry import make_teacher, teacher_version
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
 
 
-STUDENT_EXCLUDED = ("previous_action",)
+PREVIOUS_ACTION = "previous_action"
 
 
-def student_keys(space: gym.spaces.Dict, obs_mode: str) -> tuple[str, ...]:
+def student_keys(space: gym.spaces.Dict, obs_mode: str, previous_action: str = "none") -> tuple[str, ...]:
     """The observation keys a student sees: every vector key (state), or the cameras
-    plus ``proprio`` (vision). ``previous_action`` is left out: a student imitating a
-    smooth teacher otherwise learns to repeat its last action (the copycat problem)
-    and freezes wherever it once paused."""
+    plus ``proprio`` (vision). ``previous_action`` only with ``previous_action`` "gripper"
+    or "all" (``RunConfig.student_previous_action``): a student imitating a smooth teacher
+    otherwise learns to repeat its last action (the copycat problem) and freezes wherever
+    it once paused."""
     images = [k for k, s in space.items() if len(s.shape) == 3]
-    vectors = [k for k, s in space.items() if len(s.shape) == 1 and k not in STUDENT_EXCLUDED]
+    vectors = [k for k, s in space.items() if len(s.shape) == 1 and k != PREVIOUS_ACTION]
     if obs_mode == "vision":
         if not images:
             raise ConfigError("obs_mode='vision' needs camera observations; the environment has none "
                               f"(keys {sorted(space)}); make it with cameras or use obs_mode='state'")
-        return tuple(images + [k for k in vectors if k == "proprio"])
-    return tuple(vectors)
+        keys = images + [k for k in vectors if k == "proprio"]
+    else:
+        keys = vectors
+    if previous_action != "none":
+        if PREVIOUS_ACTION not in space.spaces:
+            raise ConfigError(f"student_previous_action={previous_action!r} needs a {PREVIOUS_ACTION!r} "
+                              f"observation; the environment has {sorted(space)}: use 'none'")
+        keys.append(PREVIOUS_ACTION)
+    return tuple(keys)
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -100,7 +108,7 @@ class Run:
         self.eval_env = eval_env or (self.env if self.custom_env else make_env(
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
         self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
-        self.keys = student_keys(self.env.observation_space, config.obs_mode)
+        self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
         self.normalizer: ObsNormalizer | None = None
         self._check_directory()
 
@@ -134,14 +142,22 @@ class Run:
                                           init_alpha_std=c.mpo_init_alpha_std),
                             actor_learning_rate=c.actor_lr, critic_learning_rate=c.critic_lr,
                             num_action_samples=c.num_samples, schedule_steps=schedule_steps)
-        return Learner(self.method, dict(self.env.observation_space.spaces), cfg, obs_keys=self.keys)
+        spec = dict(self.env.observation_space.spaces)
+        if c.student_previous_action == "gripper":
+            spec[PREVIOUS_ACTION] = ((1,), np.float32)
+        return Learner(self.method, spec, cfg, obs_keys=self.keys)
 
     # -- pieces ----------------------------------------------------------------------
     def _student_obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """What the student networks see: its keys, vector ones normalised."""
+        """What the student networks see: its keys, vector ones normalised, and of
+        ``previous_action`` only the gripper command where the config says so."""
         if self.normalizer is None:  # only before the first episode of a run without teacher data
-            return {k: obs[k] for k in self.keys}
-        return self.normalizer(obs, self.keys)
+            seen = {k: obs[k] for k in self.keys}
+        else:
+            seen = self.normalizer(obs, self.keys)
+        if self.config.student_previous_action == "gripper":
+            seen[PREVIOUS_ACTION] = seen[PREVIOUS_ACTION][..., -1:]
+        return seen
 
     def _fit_normalizer(self, episodes: list[dict], refit: bool = False) -> None:
         """Load the run's statistics, or (first time, or ``refit``) compute them from ``episodes``."""

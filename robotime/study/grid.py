@@ -25,7 +25,7 @@ from robotime.study.report import load_result, mean_and_spread
 SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "updates_per_step",
              "batch_size", "num_samples", "n_step", "discount", "actor_lr", "critic_lr", "mpo_epsilon",
              "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std", "warmup_updates",
-             "offline_updates")
+             "offline_updates", "student_previous_action")
 STUDY_FILE = "study.json"
 
 
@@ -215,7 +215,8 @@ def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
                    label="teacher (mean over seeds)")
     base = study["base"]
     values = study["values"]
-    if min(values) > 0 and max(values) >= 30 * min(values):  # temperatures, learning rates, bounds
+    numeric = all(isinstance(v, (int, float)) for v in values)  # else categories: student_previous_action
+    if numeric and min(values) > 0 and max(values) >= 30 * min(values):  # temperatures, learning rates, bounds
         ax.set_xscale("log")
     ax.set_xlabel(param)
     ax.set_ylabel("success of the mode policy (mean ± sd over seeds)")
