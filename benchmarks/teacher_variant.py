@@ -23,6 +23,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import gymnasium as gym
+
 from standstill import diagnose, report  # beside this script
 from robotime.agents.methods import get_method
 from robotime.config import RunConfig
@@ -34,15 +36,15 @@ SETTINGS = dict(task="ministack", batch_size=256, updates_per_step=1.0, offline_
 
 
 def train_variant(teacher: scripted.ScriptedTeacher, method: str, seed: int, budget: int, out: Path,
-                  triplet: str = "2") -> dict:
+                  triplet: str = "2", env: gym.Env | None = None) -> dict:
     """One run with SETTINGS from a variant of a named teacher (offline fraction 1 for the
-    offline-only methods, else 0.5); prints and returns its ``result.json``."""
+    offline-only methods, else 0.5), on ``env`` if given; prints and returns its ``result.json``."""
     offline_only = get_method(method).offline_only
     config = RunConfig(**SETTINGS, triplet=triplet, teacher=teacher.name, method=method, seed=seed, budget=budget,
                        offline_fraction=1.0 if offline_only else 0.5)
-    result = train(config, out, teacher=teacher)
+    result = train(config, out, env=env, teacher=teacher)
     print(f"{method} from {teacher.knobs}: success {100 * result['final_success']:.0f} % (sampled "
-          f"{100 * result['final_sampled_success']:.0f} %) against the variant teacher's "
+          f"{100 * result['final_sampled_success']:.0f} %) against its teacher's "
           f"{100 * result['teacher_success']:.0f} %", flush=True)
     return result
 
