@@ -59,10 +59,10 @@ PREVIOUS_ACTION = "previous_action"
 
 def student_keys(space: gym.spaces.Dict, obs_mode: str, previous_action: str = "none") -> tuple[str, ...]:
     """The observation keys a student sees: every vector key (state), or the cameras
-    plus ``proprio`` (vision). ``previous_action`` only with ``previous_action`` "gripper"
-    or "all" (``RunConfig.student_previous_action``): a student imitating a smooth teacher
-    otherwise learns to repeat its last action (the copycat problem) and freezes wherever
-    it once paused."""
+    plus ``proprio`` (vision). The ``previous_action`` key is left out unless the argument
+    ``previous_action`` (``RunConfig.student_previous_action``) is "gripper" or "all": a
+    student imitating a smooth teacher learns to repeat its last action (the copycat
+    problem) and freezes wherever it once paused."""
     images = [k for k, s in space.items() if len(s.shape) == 3]
     vectors = [k for k, s in space.items() if len(s.shape) == 1 and k != PREVIOUS_ACTION]
     if obs_mode == "vision":
