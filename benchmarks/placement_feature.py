@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from placement_fit import BLUE_FRAME_KEY, red_in_blue_frame  # beside this script
-from teacher_variant import train_variant
+from teacher_variant import SUMMARY_KEYS, train_variant
 from robotime.tasks.registry import make_env
 from robotime.teachers import scripted
 
@@ -53,9 +53,8 @@ def main() -> None:
     teacher = scripted.ScriptedTeacher("generalization")
     env = WithRedInBlueFrame(make_env("ministack", "2", obs_mode="state", reward="sparse"))
     result = train_variant(teacher, args.method, args.seed, args.budget, args.out, env=env)
-    kept = ("final_success", "final_sampled_success", "teacher_success", "online_student_success", "wall_seconds")
     summary = {"feature": BLUE_FRAME_KEY, "method": args.method, "seed": args.seed, "budget": args.budget,
-               **{k: result.get(k) for k in kept}}
+               **{k: result[k] for k in SUMMARY_KEYS}}
     (args.out / "placement_feature.json").write_text(json.dumps(summary, indent=2))
     print(f"wrote {args.out / 'placement_feature.json'}")
 

@@ -39,6 +39,7 @@ import argparse
 import json
 import os
 from pathlib import Path
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import jax

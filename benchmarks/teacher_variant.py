@@ -33,6 +33,7 @@ from robotime.teachers import scripted
 
 SETTINGS = dict(task="ministack", batch_size=256, updates_per_step=1.0, offline_updates=15_000,
                 eval_episodes=100)
+SUMMARY_KEYS = ("final_success", "final_sampled_success", "teacher_success", "online_student_success", "wall_seconds")
 
 
 def train_variant(teacher: scripted.ScriptedTeacher, method: str, seed: int, budget: int, out: Path,
@@ -78,9 +79,8 @@ def main() -> None:
     result = train_variant(teacher, args.method, args.seed, args.budget, args.out, args.triplet)
     ends = diagnose(args.out, teacher)
     report(ends)
-    kept = ("final_success", "final_sampled_success", "teacher_success", "online_student_success", "wall_seconds")
     summary = {"teacher": args.teacher, "knobs": knobs, "triplet": args.triplet, "method": args.method,
-               "seed": args.seed, "budget": args.budget, **{k: result[k] for k in kept}, "diagnosis": ends}
+               "seed": args.seed, "budget": args.budget, **{k: result[k] for k in SUMMARY_KEYS}, "diagnosis": ends}
     (args.out / "teacher_variant.json").write_text(json.dumps(summary, indent=2))
     print(f"wrote {args.out / 'teacher_variant.json'}")
 

@@ -112,10 +112,9 @@ def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path
 
 def test_a_run_repeated_on_one_machine_is_the_same_run(tmp_path):
     config = tiny(tmp_path, method="r-crr", budget=4, offline_fraction=0.5, updates_per_step=0.05)
-    first, again = (train(config, tmp_path / name, show_progress=False) for name in ("a", "b"))
+    first, again = ({**train(config, tmp_path / name, show_progress=False), "wall_seconds": None} for name in "ab")
+    assert first == again
     assert (tmp_path / "a" / "checkpoint.msgpack").read_bytes() == (tmp_path / "b" / "checkpoint.msgpack").read_bytes()
-    assert {k: v for k, v in first.items() if k != "wall_seconds"} == {k: v for k, v in again.items()
-                                                                       if k != "wall_seconds"}
 
 
 def test_a_warm_up_trains_on_the_teacher_data_before_the_first_student_episode(tmp_path):
