@@ -27,6 +27,11 @@ pytestmark = pytest.mark.skipif(
 
 # The step function's outputs, in order (names from the SavedModel's object graph).
 STEP_OUTPUTS = ("action", "loc", "scale_diag", "vmin", "vmax", "logits", "log_prob", "critic", "counter")
+# robotime runs the six observations as one batch, the graph one at a time, and the BLAS
+# sums a batch's dot products in another order than a single row's (which order depends on
+# the CPU). The two differ by float32 rounding: up to 5.5e-5 on a logit of 16 (2026-12-18),
+# while one wrong weight or op moves the outputs by orders of magnitude more.
+FLOAT32_ROUNDING = dict(atol=1e-4, rtol=1e-5)
 
 
 def _step_function(functions: dict[str, Function]) -> tuple[Function, list[str]]:
@@ -77,9 +82,9 @@ def test_forward_pass_matches_the_graphs_own_operations(triplet, teachers):
 
     for b, feeds in enumerate(batch):
         out = dict(zip(STEP_OUTPUTS, graph.run(dict(zip(step.input_args, feeds)), list(step.output_args))))
-        np.testing.assert_allclose(dist.mean[b], out["loc"][0], atol=1e-5, rtol=1e-5)
-        np.testing.assert_allclose(dist.std[b], out["scale_diag"][0], atol=1e-5, rtol=1e-5)
-        np.testing.assert_allclose(dist.gripper_logits[b], out["logits"][0, 0], atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(dist.mean[b], out["loc"][0], **FLOAT32_ROUNDING)
+        np.testing.assert_allclose(dist.std[b], out["scale_diag"][0], **FLOAT32_ROUNDING)
+        np.testing.assert_allclose(dist.gripper_logits[b], out["logits"][0, 0], **FLOAT32_ROUNDING)
         assert (out["vmin"].item(), out["vmax"].item()) == (-1.0, 1.0) == teacher.weights.gripper_values
         assert out["counter"].item() == 8  # the state counts steps
 
