@@ -15,6 +15,8 @@ episodes in ``online/``) and, at every stored state where the pinch hovers over 
 teacher's stored vertical command. A teacher whose commands there split between
 "descend" and "rise" (it rises to re-align the grasp yaw, which the student must infer
 from the objects' poses) gives labels that a regression averages to zero: the standstill.
+The split is given for the teacher's and the student's episodes apart as well: the
+student's own episodes bring the states where it hovers, relabelled by the teacher.
 
 Every failed episode's end is also put in one class (``failure_ends``), from the final
 state, the student's mode action there and the teacher's:
@@ -56,6 +58,7 @@ from robotime.teachers.base import Teacher, batch_obs
 PINCH, GAP, FLAG = slice(0, 3), 4, 5  # proprio layout (robotime/tasks/ministack/env.py)
 RED = slice(0, 3)  # objects: red's position first
 END_CLASSES = ("waits_to_close", "waits_to_release", "stacked_then_lost", "arm_standstill", "other")
+TEACHER_COMMANDS = ("x-y", "descend", "rise", "turn")  # the largest arm component of a teacher command
 
 
 def hover_mask(proprio: np.ndarray, objects: np.ndarray, xy: float) -> np.ndarray:
@@ -63,6 +66,20 @@ def hover_mask(proprio: np.ndarray, objects: np.ndarray, xy: float) -> np.ndarra
     rel = proprio[:, PINCH] - objects[:, RED]
     is_open = proprio[:, GAP] > 0.05
     return (np.abs(rel[:, 0]) < xy) & (np.abs(rel[:, 1]) < xy) & (rel[:, 2] > 0.025) & (rel[:, 2] < 0.04) & is_open
+
+
+def largest_command(action: np.ndarray) -> str:
+    """Which of ``TEACHER_COMMANDS`` the largest arm component of an action is."""
+    i = int(np.argmax(np.abs(action[:ARM_DIMS])))
+    if i == 2:
+        return "descend" if action[2] < 0 else "rise"
+    return "turn" if i == 3 else "x-y"
+
+
+def _vertical_split(z: np.ndarray) -> dict:
+    """How many teacher vertical commands there are, and the fractions that descend and rise."""
+    return {"states": int(z.size), "descends": float(np.mean(z < -0.5)) if z.size else None,
+            "rises": float(np.mean(z > 0.5)) if z.size else None}
 
 
 def end_class(student_action: np.ndarray, teacher_action: np.ndarray, proprio: np.ndarray, stacked: bool,
@@ -98,6 +115,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         return mode(params)[0], ActionDistribution.from_params(params)
 
     failures, standstills, teacher_moves, over_red, gripper_waits = 0, 0, 0, 0, 0
+    teacher_commands = dict.fromkeys(TEACHER_COMMANDS, 0)
     close_probs: list[float] = []
     ends = dict.fromkeys(END_CLASSES, 0)
     for episode in range(episodes):
@@ -112,30 +130,35 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         ends[end_class(mode(final)[0], teacher_action, obs["proprio"], bool(ep["success"].any()), is_still)] += 1
         if is_still:
             standstills += 1
-            teacher_moves += int(np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5)
+            if np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5:
+                teacher_moves += 1
+                teacher_commands[largest_command(teacher_action)] += 1
             rel = obs["proprio"][PINCH] - obs["objects"][RED]
             over_red += int(np.linalg.norm(rel[:2]) < 0.01)
             if teacher_action[ARM_DIMS] == 1.0 and tail[-1, ARM_DIMS] == 0.0:  # the teacher would close
                 gripper_waits += 1
                 close_probs.append(float(gripper_probs(final)[0, 1]))
 
-    stores = [EpisodeStore(run.out / "online")]
+    stores = {"student": EpisodeStore(run.out / "online")}
     offline_dir = run._dataset_dir()
     if config.n_offline and offline_dir.exists():
-        stores.append(EpisodeStore(offline_dir))
-    labels = []
-    for store in stores:
+        stores["teacher"] = EpisodeStore(offline_dir)
+    labels = {}
+    for source, store in stores.items():
+        labels[source] = [np.zeros(0)]
         for ep, _ in store.episodes():
             mask = hover_mask(ep["obs"]["proprio"][:-1], ep["obs"]["objects"][:-1], xy)
-            labels.append(ep["teacher"]["mean"][mask, 2])
-    z = np.concatenate(labels) if labels else np.zeros(0)
+            labels[source].append(ep["teacher"]["mean"][mask, 2])
+    hover = {source: _vertical_split(np.concatenate(z)) for source, z in labels.items()}
+    both = _vertical_split(np.concatenate([np.concatenate(z) for z in labels.values()]))
     return {
         "run": str(run_dir), "episodes": episodes, "failures": failures, "failure_ends": ends,
         "standstills": standstills, "standstills_teacher_would_move": teacher_moves,
-        "standstills_over_red": over_red, "standstills_gripper_waits": gripper_waits,
-        "gripper_waits_close_probs": close_probs, "hover_states": int(z.size),
-        "hover_teacher_descends": float(np.mean(z < -0.5)) if z.size else None,
-        "hover_teacher_rises": float(np.mean(z > 0.5)) if z.size else None,
+        "standstills_over_red": over_red, "standstills_teacher_command": teacher_commands,
+        "standstills_gripper_waits": gripper_waits,
+        "gripper_waits_close_probs": close_probs, "hover_states": both["states"],
+        "hover_teacher_descends": both["descends"], "hover_teacher_rises": both["rises"],
+        "hover_by_episodes": hover,
     }
 
 
@@ -144,13 +167,19 @@ def report(result: dict) -> None:
     print(f"{result['run']}: {result['failures']}/{result['episodes']} evaluation episodes failed; they end: {ends}. "
           f"{result['standstills']} end in a standstill ({result['standstills_over_red']} with the pinch within 1 cm "
           f"of red in x-y); at {result['standstills_teacher_would_move']} of those final states the teacher would "
-          f"move (some |arm command| > 0.5); in {result['standstills_gripper_waits']} the student holds the gripper "
+          f"move (some |arm command| > 0.5; its largest: "
+          f"{', '.join(f'{k} {v}' for k, v in result['standstills_teacher_command'].items())}); "
+          f"in {result['standstills_gripper_waits']} the student holds the gripper "
           f"open where the teacher would close it (closing probabilities "
           f"{np.round(result['gripper_waits_close_probs'], 2).tolist()})")
     if result["hover_states"]:
         print(f"teacher's vertical command at {result['hover_states']} stored hover states over red: descend "
               f"(< -0.5) {100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) "
               f"{100 * result['hover_teacher_rises']:.0f} %")
+        for source, split in result["hover_by_episodes"].items():
+            if split["states"]:
+                print(f"  in the {source} episodes: {split['states']} states, descend {100 * split['descends']:.0f} %, "
+                      f"rise {100 * split['rises']:.0f} %")
 
 
 def main() -> None:
