@@ -4,10 +4,10 @@ Loads a finished run directory (its config, normaliser and last checkpoint) and
 evaluates the student four ways on the run's evaluation seeds: mode arm and mode
 gripper (the run's own evaluation), sampled gripper only, sampled arm only, and both
 sampled. Prints the success rates and writes them to ``<run>/mode_vs_sampled.json``.
-A run that already has that file for the same number of episodes is read, not
-evaluated again (the evaluation is seeded). With several runs (the seeds of one
-method) it also prints the mean of each rate over them and writes all of it to
-``--out``.
+A run that already has that file for the same number of episodes, written after its
+last checkpoint, is read, not evaluated again (the evaluation is seeded). With several
+runs (the seeds of one method) it also prints the mean of each rate over them and writes
+all of it to ``--out``.
 
     python benchmarks/mode_vs_sampled.py runs/demo/bc [--episodes 100]
     python benchmarks/mode_vs_sampled.py RUN_S0 RUN_S1 RUN_S2 --out summary.json
@@ -28,7 +28,7 @@ import numpy as np
 from robotime.agents.networks import sample_actions
 from robotime.distributions import ARM_DIMS, mode
 from robotime.run.evaluate import evaluate
-from robotime.run.loop import load_trained
+from robotime.run.loop import CHECKPOINT, load_trained
 from robotime.teachers.base import batch_obs
 
 VARIANTS = {  # name: (sample the arm, sample the gripper)
@@ -47,7 +47,7 @@ def evaluate_run(run_dir: Path, episodes: int) -> dict:
     """{variant: evaluation result} for one run, from its saved file when it has one; prints each rate."""
     print(run_dir, flush=True)
     saved = run_dir / "mode_vs_sampled.json"
-    if saved.is_file():
+    if saved.is_file() and saved.stat().st_mtime >= (run_dir / CHECKPOINT).stat().st_mtime:
         results = json.loads(saved.read_text())
         if results["episodes"] == episodes:
             for name in VARIANTS:

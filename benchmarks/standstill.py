@@ -114,7 +114,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         params = student(obs)
         return mode(params)[0], ActionDistribution.from_params(params)
 
-    failures, standstills, teacher_moves, over_red, gripper_waits = 0, 0, 0, 0, 0
+    failures, standstills, over_red, gripper_waits = 0, 0, 0, 0
     teacher_commands = dict.fromkeys(TEACHER_COMMANDS, 0)
     close_probs: list[float] = []
     ends = dict.fromkeys(END_CLASSES, 0)
@@ -131,7 +131,6 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         if is_still:
             standstills += 1
             if np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5:
-                teacher_moves += 1
                 teacher_commands[largest_command(teacher_action)] += 1
             rel = obs["proprio"][PINCH] - obs["objects"][RED]
             over_red += int(np.linalg.norm(rel[:2]) < 0.01)
@@ -153,7 +152,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
     both = _vertical_split(np.concatenate([np.concatenate(z) for z in labels.values()]))
     return {
         "run": str(run_dir), "episodes": episodes, "failures": failures, "failure_ends": ends,
-        "standstills": standstills, "standstills_teacher_would_move": teacher_moves,
+        "standstills": standstills, "standstills_teacher_would_move": sum(teacher_commands.values()),
         "standstills_over_red": over_red, "standstills_teacher_command": teacher_commands,
         "standstills_gripper_waits": gripper_waits,
         "gripper_waits_close_probs": close_probs, "hover_states": both["states"],
