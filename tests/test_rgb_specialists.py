@@ -29,8 +29,9 @@ pytestmark = pytest.mark.skipif(
 STEP_OUTPUTS = ("action", "loc", "scale_diag", "vmin", "vmax", "logits", "log_prob", "critic", "counter")
 # robotime runs the six observations as one batch, the graph one at a time, and the BLAS
 # sums a batch's dot products in another order than a single row's (which order depends on
-# the CPU). The two differ by float32 rounding: up to 5.5e-5 on a logit of 16 (2026-12-18),
-# while one wrong weight or op moves the outputs by orders of magnitude more.
+# the CPU). The two differ by float32 rounding: 4.8e-5 on a logit of 2.05 on CI's machine of
+# 2026-12-18, where this test failed at 1e-5, while one wrong weight or op moves the outputs
+# by orders of magnitude more.
 FLOAT32_ROUNDING = dict(atol=1e-4, rtol=1e-5)
 
 
