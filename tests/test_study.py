@@ -6,7 +6,7 @@ import pytest
 
 from robotime.cli import main
 from robotime.config import ConfigError
-from robotime.study.grid import load_study, make_grid, sweep_table
+from robotime.study.grid import load_study, make_grid, summarise, sweep_table
 
 TINY_ARGS = ["--task", "ministack", "--triplet", "2", "--budget", "2", "--offline-fraction", "0.5",
              "--hidden", "16,16", "--batch-size", "8", "--num-samples", "2", "--eval-episodes", "1",
@@ -35,6 +35,20 @@ def test_a_beta_study_runs_every_point_once_and_reports_from_disk(tmp_path, caps
     assert (out / "success_vs_beta.png").stat().st_size > 0
     study, results = load_study(out)
     assert sorted(r["value"] for r in results) == [0.0, 1.0]
+
+
+def test_the_summary_averages_each_rate_over_seeds_and_leaves_missing_ones_out():
+    def result(seed, success, any_step, online, wall):
+        return {"method": "r-crr", "seed": seed, "final_success": success, "final_sampled_success": 0.5,
+                "final_any_step_success": any_step, "online_student_success": online, "teacher_success": 0.3,
+                "offline_fraction": 0.5, "gradient_steps": 10, "wall_seconds": wall}
+
+    summary = summarise([result(0, 0.1, 0.4, 0.2, 30.0), result(1, 0.3, 0.6, 0.4, 10.0)], lambda r: r["method"])
+    s = summary["r-crr"]
+    assert s["success_mean"] == pytest.approx(0.2) and s["any_step_mean"] == pytest.approx(0.5)
+    assert s["online_student_success_mean"] == pytest.approx(0.3) and s["wall_seconds_range"] == [10.0, 30.0]
+    offline = summarise([result(0, 0.1, 0.4, None, 5.0)], lambda r: r["method"])["r-crr"]
+    assert offline["online_student_success_mean"] is None  # an offline-only run has no student episodes
 
 
 def test_a_study_of_named_choices_reports_and_plots_them(tmp_path):

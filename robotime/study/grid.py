@@ -150,20 +150,30 @@ def load_study(out: str | Path) -> tuple[dict, list[dict]]:
     return study, results
 
 
+def _mean_of(rs: list[dict], field: str) -> float | None:
+    """Mean of a result field over runs; None when a run lacks it (older results, or no student episodes)."""
+    values = [r.get(field) for r in rs]
+    return None if any(v is None for v in values) else mean_and_spread(values)[0]
+
+
 def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, dict]:
-    """Mean and standard deviation over seeds of the mode and sampled success, per ``key(result)``."""
+    """Mean and standard deviation over seeds of the mode success, and means of the other
+    rates (sampled, red on blue at some step, the run's own student episodes), per ``key(result)``."""
     groups: dict[Any, list[dict]] = {}
     for r in results:
         groups.setdefault(key(r), []).append(r)
     summary = {}
     for k, rs in groups.items():
         mean, std = mean_and_spread([r["final_success"] for r in rs])
+        walls = [r["wall_seconds"] for r in rs]
         summary[k] = {"success_mean": mean, "success_std": std, "seeds": [r["seed"] for r in rs],
                       "per_seed": [r["final_success"] for r in rs],
-                      "sampled_mean": mean_and_spread([r["final_sampled_success"] for r in rs])[0],
-                      "teacher_mean": mean_and_spread([r["teacher_success"] for r in rs])[0],
+                      "sampled_mean": _mean_of(rs, "final_sampled_success"),
+                      "any_step_mean": _mean_of(rs, "final_any_step_success"),
+                      "online_student_success_mean": _mean_of(rs, "online_student_success"),
+                      "teacher_mean": _mean_of(rs, "teacher_success"),
                       "offline_fraction": rs[0]["offline_fraction"], "gradient_steps": rs[0]["gradient_steps"],
-                      "wall_seconds_mean": mean_and_spread([r["wall_seconds"] for r in rs])[0]}
+                      "wall_seconds_mean": mean_and_spread(walls)[0], "wall_seconds_range": [min(walls), max(walls)]}
     return summary
 
 
