@@ -17,6 +17,10 @@ teacher's stored vertical command. A teacher whose commands there split between
 from the objects' poses) gives labels that a regression averages to zero: the standstill.
 The split is given for the teacher's and the student's episodes apart as well: the
 student's own episodes bring the states where it hovers, relabelled by the teacher.
+The same split is taken lower down, at the *descent* states: over red, open, with the
+pinch between the height at which the teacher closes and red's top, which is where most
+arm standstills end. There it also gives the share of the "rise" labels at which the
+teacher's grasp yaw is more than 0.15 rad off (where its approach starts to rise).
 
 Every failed episode's end is also put in one class (``failure_ends``), from the final
 state, the student's mode action there and the teacher's:
@@ -26,6 +30,13 @@ state, the student's mode action there and the teacher's:
   waits_to_release  the student holds red (grasp flag set) where the teacher would let go
   stacked_then_lost neither, and red rested on blue at some earlier step (it fell off)
   arm_standstill    none of these, and the arm has been still over the last ``--window`` steps
+                    (for these, the pinch's height above red's centre, the teacher's
+                    grasp-yaw error at the final state and, for a method with a critic,
+                    Q(s, student's action) and Q(s, teacher's action) - Q(s, student's
+                    action) there are kept: the critic's case for moving on, against the
+                    run's temperature eta. The critic learns the values of the sampled
+                    policy, which moves on by itself, so one step of waiting costs it
+                    only about (1 - discount) Q)
   other             the rest (a grasp that went wrong, time run out on the way)
 The teacher switches its gripper where its arm reaches its target, so a student whose
 gripper probability there is not yet past one half stays at that target for good.
@@ -47,6 +58,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import jax
 import numpy as np
 
+from robotime.agents.networks import expected_q
 from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.distributions import ARM_DIMS, ActionDistribution, gripper_probs, mode
@@ -59,6 +71,8 @@ PINCH, GAP, FLAG = slice(0, 3), 4, 5  # proprio layout (robotime/tasks/ministack
 RED = slice(0, 3)  # objects: red's position first
 END_CLASSES = ("waits_to_close", "waits_to_release", "stacked_then_lost", "arm_standstill", "other")
 TEACHER_COMMANDS = ("x-y", "descend", "rise", "turn")  # the largest arm component of a teacher command
+CLOSE_HEIGHT = 0.012  # above red's bottom: the scripted teacher closes below this (grasp depth + 6 mm)
+YAW_OFF = 0.15  # rad: the scripted teacher's approach starts to rise at this grasp-yaw error
 
 
 def hover_mask(proprio: np.ndarray, objects: np.ndarray, xy: float) -> np.ndarray:
@@ -66,6 +80,15 @@ def hover_mask(proprio: np.ndarray, objects: np.ndarray, xy: float) -> np.ndarra
     rel = proprio[:, PINCH] - objects[:, RED]
     is_open = proprio[:, GAP] > 0.05
     return (np.abs(rel[:, 0]) < xy) & (np.abs(rel[:, 1]) < xy) & (rel[:, 2] > 0.025) & (rel[:, 2] < 0.04) & is_open
+
+
+def descent_mask(proprio: np.ndarray, objects: np.ndarray, sizes: np.ndarray, xy: float) -> np.ndarray:
+    """States with the pinch over red within ``xy``, between the teacher's close height and red's top, open."""
+    rel = proprio[:, PINCH] - objects[:, RED]
+    red_half = sizes[:, 2]
+    is_open = proprio[:, GAP] > 0.05
+    return ((np.abs(rel[:, 0]) < xy) & (np.abs(rel[:, 1]) < xy) & (rel[:, 2] > CLOSE_HEIGHT - red_half)
+            & (rel[:, 2] < red_half) & is_open)
 
 
 def largest_command(action: np.ndarray) -> str:
@@ -80,6 +103,12 @@ def _vertical_split(z: np.ndarray) -> dict:
     """How many teacher vertical commands there are, and the fractions that descend and rise."""
     return {"states": int(z.size), "descends": float(np.mean(z < -0.5)) if z.size else None,
             "rises": float(np.mean(z > 0.5)) if z.size else None}
+
+
+def _descent_split(z: np.ndarray, yaw_error: np.ndarray) -> dict:
+    """``_vertical_split`` and the share of the rises at which the grasp yaw is over ``YAW_OFF`` off."""
+    rises = z > 0.5
+    return {**_vertical_split(z), "rises_yaw_off": float(np.mean(yaw_error[rises] > YAW_OFF)) if rises.any() else None}
 
 
 def end_class(student_action: np.ndarray, teacher_action: np.ndarray, proprio: np.ndarray, stacked: bool,
@@ -105,6 +134,8 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
                          "state layout")
     run, learner, state = load_trained(run_dir, teacher)
     apply = jax.jit(learner.actor.apply)
+    q_of = jax.jit(lambda obs, actions: expected_q(learner.critic.apply(state.critic_params, obs, actions),
+                                                   learner.atoms)) if learner.method.needs_critic else None
     env, teacher = run.eval_env, run.teacher
 
     def student(obs: dict) -> dict[str, np.ndarray]:
@@ -115,6 +146,10 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         return mode(params)[0], ActionDistribution.from_params(params)
 
     failures, standstills, over_red, gripper_waits = 0, 0, 0, 0
+    still_heights: list[float] = []
+    still_yaw_errors: list[float] = []
+    still_q: list[float] = []
+    still_q_gains: list[float] = []
     teacher_commands = dict.fromkeys(TEACHER_COMMANDS, 0)
     close_probs: list[float] = []
     ends = dict.fromkeys(END_CLASSES, 0)
@@ -127,7 +162,15 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         tail = ep["actions"][-window:]
         is_still = bool(np.all(np.abs(tail[:, :ARM_DIMS]) < still) and np.all(tail[:, ARM_DIMS] == tail[0, ARM_DIMS]))
         teacher_action, final = teacher(batch_obs(obs)).mode()[0], student(obs)
-        ends[end_class(mode(final)[0], teacher_action, obs["proprio"], bool(ep["success"].any()), is_still)] += 1
+        end = end_class(mode(final)[0], teacher_action, obs["proprio"], bool(ep["success"].any()), is_still)
+        ends[end] += 1
+        if end == "arm_standstill":
+            still_heights.append(float(obs["proprio"][PINCH][2] - obs["objects"][RED][2]))
+            still_yaw_errors.append(float(teacher.grasp_yaw_error(batch_obs(obs))[0]))
+            if q_of is not None:
+                q = q_of(run._student_obs(batch_obs(obs)), np.stack([teacher_action, mode(final)[0]])[None])
+                still_q.append(float(q[0, 1]))
+                still_q_gains.append(float(q[0, 0] - q[0, 1]))
         if is_still:
             standstills += 1
             if np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5:
@@ -142,12 +185,18 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
     offline_dir = run._dataset_dir()
     if config.n_offline and offline_dir.exists():
         stores["teacher"] = EpisodeStore(offline_dir)
-    labels = {}
+    labels, descent = {}, {}
     for source, store in stores.items():
-        labels[source] = [np.zeros(0)]
+        labels[source], down, yaw_errors = [np.zeros(0)], [np.zeros(0)], [np.zeros(0)]
         for ep, _ in store.episodes():
-            mask = hover_mask(ep["obs"]["proprio"][:-1], ep["obs"]["objects"][:-1], xy)
+            states = {k: v[:-1] for k, v in ep["obs"].items()}
+            mask = hover_mask(states["proprio"], states["objects"], xy)
             labels[source].append(ep["teacher"]["mean"][mask, 2])
+            mask = descent_mask(states["proprio"], states["objects"], states["object_sizes"], xy)
+            if mask.any():
+                down.append(ep["teacher"]["mean"][mask, 2])
+                yaw_errors.append(teacher.grasp_yaw_error({k: v[mask] for k, v in states.items()}))
+        descent[source] = _descent_split(np.concatenate(down), np.concatenate(yaw_errors))
     hover = {source: _vertical_split(np.concatenate(z)) for source, z in labels.items()}
     both = _vertical_split(np.concatenate([np.concatenate(z) for z in labels.values()]))
     return {
@@ -157,7 +206,11 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         "standstills_gripper_waits": gripper_waits,
         "gripper_waits_close_probs": close_probs, "hover_states": both["states"],
         "hover_teacher_descends": both["descends"], "hover_teacher_rises": both["rises"],
-        "hover_by_episodes": hover,
+        "hover_by_episodes": hover, "arm_still_heights": still_heights, "arm_still_yaw_errors": still_yaw_errors,
+        "arm_still_q": still_q if q_of is not None else None,
+        "arm_still_q_gains": still_q_gains if q_of is not None else None, "eta": config.eta,
+        "discount": config.discount,
+        "descent_by_episodes": descent,
     }
 
 
@@ -171,6 +224,22 @@ def report(result: dict) -> None:
           f"in {result['standstills_gripper_waits']} the student holds the gripper "
           f"open where the teacher would close it (closing probabilities "
           f"{np.round(result['gripper_waits_close_probs'], 2).tolist()})")
+    heights, yaw_errors = np.array(result["arm_still_heights"]), np.array(result["arm_still_yaw_errors"])
+    if heights.size:
+        print(f"arm-still ends: pinch above red's centre {np.round(100 * np.sort(heights), 1).tolist()} cm; "
+              f"grasp yaw under {YAW_OFF} rad off in {int(np.sum(yaw_errors < YAW_OFF))} of {heights.size}")
+        if result["arm_still_q_gains"] is not None:
+            q = np.array(result["arm_still_q"])
+            print(f"  the critic's Q(student's action) there: median {np.median(q):.1f} (one step's wait costs "
+                  f"about {(1 - result['discount']) * np.median(q):.2f}); Q(teacher's action) - Q(student's): "
+                  f"{np.round(np.sort(result['arm_still_q_gains']), 2).tolist()} (eta {result['eta']})")
+    for source, split in result["descent_by_episodes"].items():
+        if split["states"]:
+            rises_off = "" if split["rises_yaw_off"] is None else \
+                f" ({100 * split['rises_yaw_off']:.0f} % of the rises with the grasp yaw over {YAW_OFF} rad off)"
+            print(f"teacher's vertical command at the descent states over red of the {source} episodes: "
+                  f"{split['states']} states, descend {100 * split['descends']:.0f} %, "
+                  f"rise {100 * split['rises']:.0f} %{rises_off}")
     if result["hover_states"]:
         print(f"teacher's vertical command at {result['hover_states']} stored hover states over red: descend "
               f"(< -0.5) {100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) "

@@ -144,6 +144,27 @@ def test_yaw_hold_turns_a_misaligned_grasp_where_it_is_instead_of_rising():
     assert command(holding, 0.0, 0.06, 1.0)[2] < -0.3  # above the hover height it still comes down to it
 
 
+def test_grasp_yaw_error_is_the_turn_left_to_the_teachers_grasp_yaw():
+    """Per state of a batch, unsigned; the wrist never turns past +-pi/2, so a grasp yaw just
+    beyond that limit is the long way round."""
+    from robotime.teachers.scripted import ScriptedTeacher
+
+    env, teacher = MiniStackEnv(triplet="2"), ScriptedTeacher("generalization")
+    obs, _ = env.reset(seed=0)
+    grasp_yaw = teacher._grasp_yaw(obs["objects"][:7], obs["object_sizes"][:3], obs["objects"][7:14])
+    toward_zero = -np.sign(grasp_yaw)
+    states = []
+    for wrist in (grasp_yaw, grasp_yaw + 0.3 * toward_zero, grasp_yaw + 0.5 * toward_zero):
+        state = {k: v.copy() for k, v in obs.items()}
+        state["proprio"][3] = wrist
+        states.append(state)
+    batch = {k: np.stack([s[k] for s in states]) for k in obs}
+    np.testing.assert_allclose(teacher.grasp_yaw_error(batch), [0.0, 0.3, 0.5], atol=1e-5)
+    far_side = {k: v.copy() for k, v in obs.items()}
+    far_side["proprio"][3] = toward_zero * np.pi / 2  # the equivalent grasp is pi/2 - |grasp_yaw| on, past the limit
+    np.testing.assert_allclose(teacher.grasp_yaw_error(batch_obs(far_side))[0], np.pi / 2 + abs(grasp_yaw), atol=1e-5)
+
+
 def test_grip_lead_switches_the_gripper_before_the_arm_comes_to_rest():
     """``grip_lead``: over red the teacher closes from that much higher, while it still
     descends; the named teacher closes only where its descent ends."""

@@ -99,6 +99,11 @@ def _reachable_yaw(target: float, yaw: float) -> float:
     return min(candidates, key=lambda t: abs(t - yaw))
 
 
+def _turn_left(target: float, yaw: float) -> float:
+    """How far (rad, unsigned) the wrist at ``yaw`` must turn to reach ``target`` within its range."""
+    return abs(_reachable_yaw(target, yaw) - yaw)
+
+
 def _yaw_of(quat: np.ndarray) -> float:
     w, x, y, z = quat
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
@@ -188,7 +193,7 @@ class ScriptedTeacher:
         red_top = red[2] + red_h
         grasp_z = max(red_bottom, 0.0) + 0.006
         xy_dist = np.linalg.norm(pinch[:2] - red[:2])
-        yaw_err = abs(_reachable_yaw(grasp_yaw, yaw) - yaw)
+        yaw_err = _turn_left(grasp_yaw, yaw)
         off_xy, off_yaw = _ramp(xy_dist, 0.006, 0.014), _ramp(yaw_err, 0.15, 0.6)
         misaligned = max(off_xy, off_yaw)
         hover = red_top + 0.03
@@ -201,6 +206,18 @@ class ScriptedTeacher:
         at_depth = pinch[2] < grasp_z + 0.006 + k.grip_lead and misaligned < 0.5
         close = at_depth and (gap > 1.8 * FINGER_MAX or prev_close > 0.5)
         return move(target, grasp_yaw), close
+
+    def grasp_yaw_error(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Per state of a batch: how far (rad, unsigned) the wrist must still turn to this
+        teacher's grasp yaw over red, the error its approach ramps on (rise when 0.15-0.6 off)."""
+        yaws = np.atleast_2d(obs["proprio"])[:, 3]
+        objects, sizes = np.atleast_2d(obs["objects"]), np.atleast_2d(obs["object_sizes"])
+        errors = []
+        for yaw, o, s in zip(yaws, objects, sizes):
+            poses, half = o[:21].reshape(3, 7), s.reshape(3, 3)
+            grasp_yaw = self._grasp_yaw(poses[0], half[0], poses[1])
+            errors.append(_turn_left(grasp_yaw, float(yaw)))
+        return np.array(errors)
 
     def _grasp_yaw(self, red: np.ndarray, red_half: np.ndarray, green: np.ndarray) -> float:
         """Gripper yaw that closes the fingers across red's narrower horizontal side."""
