@@ -105,10 +105,17 @@ def _vertical_split(z: np.ndarray) -> dict:
             "rises": float(np.mean(z > 0.5)) if z.size else None}
 
 
-def _descent_split(z: np.ndarray, yaw_error: np.ndarray) -> dict:
-    """``_vertical_split`` and the share of the rises at which the grasp yaw is over ``YAW_OFF`` off."""
-    rises = z > 0.5
-    return {**_vertical_split(z), "rises_yaw_off": float(np.mean(yaw_error[rises] > YAW_OFF)) if rises.any() else None}
+def _descent_split(z: np.ndarray, yaw_error: np.ndarray, student_z: np.ndarray) -> dict:
+    """``_vertical_split``, the share of the rises at which the grasp yaw is over ``YAW_OFF`` off,
+    and the mean vertical command of the teacher and of the trained student where it is and is not."""
+    rises, off = z > 0.5, yaw_error > YAW_OFF
+
+    def mean(x: np.ndarray) -> float | None:
+        return float(np.mean(x)) if x.size else None
+
+    return {**_vertical_split(z), "rises_yaw_off": mean(off[rises]),
+            "teacher_z_aligned": mean(z[~off]), "student_z_aligned": mean(student_z[~off]),
+            "teacher_z_yaw_off": mean(z[off]), "student_z_yaw_off": mean(student_z[off])}
 
 
 def end_class(student_action: np.ndarray, teacher_action: np.ndarray, proprio: np.ndarray, stacked: bool,
@@ -138,8 +145,12 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
                                                    learner.atoms)) if learner.method.needs_critic else None
     env, teacher = run.eval_env, run.teacher
 
+    def students(obs: dict) -> dict[str, np.ndarray]:
+        """The trained student's distribution at a batch of observations."""
+        return jax.device_get(apply(state.actor_params, run._student_obs(obs)))
+
     def student(obs: dict) -> dict[str, np.ndarray]:
-        return jax.device_get(apply(state.actor_params, run._student_obs(batch_obs(obs))))
+        return students(batch_obs(obs))
 
     def act(obs: dict) -> tuple[np.ndarray, ActionDistribution]:
         params = student(obs)
@@ -187,7 +198,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         stores["teacher"] = EpisodeStore(offline_dir)
     labels, descent = {}, {}
     for source, store in stores.items():
-        labels[source], down, yaw_errors = [np.zeros(0)], [np.zeros(0)], [np.zeros(0)]
+        labels[source], down, yaw_errors, student_down = [np.zeros(0)], [np.zeros(0)], [np.zeros(0)], [np.zeros(0)]
         for ep, _ in store.episodes():
             states = {k: v[:-1] for k, v in ep["obs"].items()}
             mask = hover_mask(states["proprio"], states["objects"], xy)
@@ -195,8 +206,10 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
             mask = descent_mask(states["proprio"], states["objects"], states["object_sizes"], xy)
             if mask.any():
                 down.append(ep["teacher"]["mean"][mask, 2])
-                yaw_errors.append(teacher.grasp_yaw_error({k: v[mask] for k, v in states.items()}))
-        descent[source] = _descent_split(np.concatenate(down), np.concatenate(yaw_errors))
+                there = {k: v[mask] for k, v in states.items()}
+                yaw_errors.append(teacher.grasp_yaw_error(there))
+                student_down.append(students(there)["mean"][:, 2])
+        descent[source] = _descent_split(*(np.concatenate(x) for x in (down, yaw_errors, student_down)))
     hover = {source: _vertical_split(np.concatenate(z)) for source, z in labels.items()}
     both = _vertical_split(np.concatenate([np.concatenate(z) for z in labels.values()]))
     return {
@@ -240,6 +253,12 @@ def report(result: dict) -> None:
             print(f"teacher's vertical command at the descent states over red of the {source} episodes: "
                   f"{split['states']} states, descend {100 * split['descends']:.0f} %, "
                   f"rise {100 * split['rises']:.0f} %{rises_off}")
+            def means(where: str) -> str:
+                values = (split[f"{who}_z_{where}"] for who in ("teacher", "student"))
+                return " / ".join("-" if v is None else f"{v:+.2f}" for v in values)
+
+            print(f"  mean vertical command there, teacher / trained student: grasp yaw aligned {means('aligned')}, "
+                  f"over {YAW_OFF} rad off {means('yaw_off')}")
     if result["hover_states"]:
         print(f"teacher's vertical command at {result['hover_states']} stored hover states over red: descend "
               f"(< -0.5) {100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) "
