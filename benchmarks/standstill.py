@@ -20,7 +20,9 @@ student's own episodes bring the states where it hovers, relabelled by the teach
 The same split is taken lower down, at the *descent* states: over red, open, with the
 pinch between the height at which the teacher closes and red's top, which is where most
 arm standstills end. There it also gives the share of the "rise" labels at which the
-teacher's grasp yaw is more than 0.15 rad off (where its approach starts to rise).
+teacher's grasp yaw is more than 0.15 rad off (where its approach starts to rise), and
+the mean vertical command of the teacher and of the trained student where the grasp yaw
+is aligned and where it is off.
 
 Every failed episode's end is also put in one class (``failure_ends``), from the final
 state, the student's mode action there and the teacher's:
@@ -43,7 +45,7 @@ gripper probability there is not yet past one half stays at that target for good
 
 Prints the counts and writes ``<run>/standstill.json``.
 
-    python benchmarks/standstill.py benchmarks/results/learning/state/dagger-s0 [--episodes 100]
+    python benchmarks/standstill.py "benchmarks/results/dagger_standstill/dagger/budget=300/s0" [--episodes 100]
 """
 
 from __future__ import annotations
