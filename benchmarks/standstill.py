@@ -175,20 +175,21 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         tail = ep["actions"][-window:]
         is_still = bool(np.all(np.abs(tail[:, :ARM_DIMS]) < still) and np.all(tail[:, ARM_DIMS] == tail[0, ARM_DIMS]))
         teacher_action, final = teacher(batch_obs(obs)).mode()[0], student(obs)
-        end = end_class(mode(final)[0], teacher_action, obs["proprio"], bool(ep["success"].any()), is_still)
+        student_action = mode(final)[0]
+        rel = obs["proprio"][PINCH] - obs["objects"][RED]
+        end = end_class(student_action, teacher_action, obs["proprio"], bool(ep["success"].any()), is_still)
         ends[end] += 1
         if end == "arm_standstill":
-            still_heights.append(float(obs["proprio"][PINCH][2] - obs["objects"][RED][2]))
+            still_heights.append(float(rel[2]))
             still_yaw_errors.append(float(teacher.grasp_yaw_error(batch_obs(obs))[0]))
             if q_of is not None:
-                q = q_of(run._student_obs(batch_obs(obs)), np.stack([teacher_action, mode(final)[0]])[None])
+                q = q_of(run._student_obs(batch_obs(obs)), np.stack([teacher_action, student_action])[None])
                 still_q.append(float(q[0, 1]))
                 still_q_gains.append(float(q[0, 0] - q[0, 1]))
         if is_still:
             standstills += 1
             if np.max(np.abs(teacher_action[:ARM_DIMS])) > 0.5:
                 teacher_commands[largest_command(teacher_action)] += 1
-            rel = obs["proprio"][PINCH] - obs["objects"][RED]
             over_red += int(np.linalg.norm(rel[:2]) < 0.01)
             if teacher_action[ARM_DIMS] == 1.0 and tail[-1, ARM_DIMS] == 0.0:  # the teacher would close
                 gripper_waits += 1
@@ -223,9 +224,8 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
         "hover_teacher_descends": both["descends"], "hover_teacher_rises": both["rises"],
         "hover_by_episodes": hover, "arm_still_heights": still_heights, "arm_still_yaw_errors": still_yaw_errors,
         "arm_still_q": still_q if q_of is not None else None,
-        "arm_still_q_gains": still_q_gains if q_of is not None else None, "eta": config.eta,
-        "discount": config.discount,
-        "descent_by_episodes": descent,
+        "arm_still_q_gains": still_q_gains if q_of is not None else None,
+        "eta": config.eta, "discount": config.discount, "descent_by_episodes": descent,
     }
 
 

@@ -144,7 +144,7 @@ def test_yaw_hold_turns_a_misaligned_grasp_where_it_is_instead_of_rising():
     assert command(holding, 0.0, 0.06, 1.0)[2] < -0.3  # above the hover height it still comes down to it
 
 
-def test_grasp_yaw_error_is_the_turn_left_to_the_teachers_grasp_yaw():
+def test_grasp_yaw_error_is_the_turn_still_needed_to_the_teachers_grasp_yaw():
     """Per state of a batch, unsigned; the wrist never turns past +-pi/2, so a grasp yaw just
     beyond that limit is the long way round."""
     from robotime.teachers.scripted import ScriptedTeacher

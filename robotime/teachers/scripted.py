@@ -99,7 +99,7 @@ def _reachable_yaw(target: float, yaw: float) -> float:
     return min(candidates, key=lambda t: abs(t - yaw))
 
 
-def _turn_left(target: float, yaw: float) -> float:
+def _turn_needed(target: float, yaw: float) -> float:
     """How far (rad, unsigned) the wrist at ``yaw`` must turn to reach ``target`` within its range."""
     return abs(_reachable_yaw(target, yaw) - yaw)
 
@@ -193,7 +193,7 @@ class ScriptedTeacher:
         red_top = red[2] + red_h
         grasp_z = max(red_bottom, 0.0) + 0.006
         xy_dist = np.linalg.norm(pinch[:2] - red[:2])
-        yaw_err = _turn_left(grasp_yaw, yaw)
+        yaw_err = _turn_needed(grasp_yaw, yaw)
         off_xy, off_yaw = _ramp(xy_dist, 0.006, 0.014), _ramp(yaw_err, 0.15, 0.6)
         misaligned = max(off_xy, off_yaw)
         hover = red_top + 0.03
@@ -216,7 +216,7 @@ class ScriptedTeacher:
         for yaw, o, s in zip(yaws, objects, sizes):
             poses, half = o[:21].reshape(3, 7), s.reshape(3, 3)
             grasp_yaw = self._grasp_yaw(poses[0], half[0], poses[1])
-            errors.append(_turn_left(grasp_yaw, float(yaw)))
+            errors.append(_turn_needed(grasp_yaw, float(yaw)))
         return np.array(errors)
 
     def _grasp_yaw(self, red: np.ndarray, red_half: np.ndarray, green: np.ndarray) -> float:
