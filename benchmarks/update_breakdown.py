@@ -3,7 +3,9 @@
 The same learner, networks and synthetic ministack batch as ``learner_speed.py``
 (state input, batch 256, N = 20 prior samples, M = 4 next actions). Each part is its
 own jit-compiled function, timed as the median of 5 repeats of 40 calls, so that the
-parts can be compared with the whole update. The parts overlap a little with the
+parts can be compared with the whole update. Each part's floating-point operations are
+XLA's own count of its compiled program (``cost_analysis``), and the whole update's rate
+is set beside a matmul calibration on the same cores (``learner_speed.matmul_gflops``). The parts overlap a little with the
 update's own fusion, so they need not sum to it exactly. Pinned to one core by default
 (``--cores``) so that the figures do not depend on how XLA splits work across threads.
 Prints a table and writes benchmarks/results/update_breakdown.json.
@@ -30,10 +32,16 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from learner_speed import SPEC, STATE_KEYS, synthetic_batch  # beside this script
+from learner_speed import SPEC, STATE_KEYS, matmul_gflops, synthetic_batch  # beside this script
 from robotime.agents import Learner, LearnerConfig
 from robotime.agents import critic as critic_lib
 from robotime.agents.networks import Critic, expected_q, sample_actions
+
+
+def gflop(fn: Callable, *args: Any) -> float:
+    """XLA's count of the floating-point operations of ``fn``'s compiled program, in GFLOP."""
+    cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+    return float((cost[0] if isinstance(cost, list) else cost)["flops"]) / 1e9
 
 
 def median_ms(fn: Callable, *args: Any, calls: int = 40, repeats: int = 5) -> float:
@@ -92,10 +100,15 @@ def main() -> None:
         "Adam step on the critic": (adam_step, state.critic_params, state.critic_opt_state, state.critic_params),
     }
     results = {name: median_ms(fn, *fn_args) for name, (fn, *fn_args) in parts.items()}
+    gflops = {name: gflop(fn, *fn_args) for name, (fn, *fn_args) in parts.items()}
     for name, ms in results.items():
-        print(f"{name:48s} {ms:7.3f} ms")
+        print(f"{name:48s} {ms:7.3f} ms {gflops[name]:7.3f} GFLOP")
+    achieved = gflops["whole update"] / (results["whole update"] / 1e3)
+    calibration = matmul_gflops()
+    print(f"whole update: {achieved:.1f} GFLOP/s; a 5120 x 256 x 256 matmul here: {calibration:.1f} GFLOP/s")
     record = {"batch": args.batch, "cores": args.cores, "num_action_samples": config.num_action_samples,
-              "num_next_action_samples": config.critic.num_next_action_samples, "ms": results,
+              "num_next_action_samples": config.critic.num_next_action_samples, "ms": results, "gflop": gflops,
+              "whole_update_gflops_per_s": achieved, "matmul_gflops": calibration,
               "load_average": os.getloadavg(), "jax": jax.__version__}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=2))
