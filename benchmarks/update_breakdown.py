@@ -3,10 +3,11 @@
 The same learner, networks and synthetic ministack batch as ``learner_speed.py``
 (state input, batch 256, N = 20 prior samples, M = 4 next actions). Each part is its
 own jit-compiled function, timed as the median of 5 repeats of 40 calls, so that the
-parts can be compared with the whole update. Each part's floating-point operations are
-XLA's own count of its compiled program (``cost_analysis``), and the whole update's rate
-is set beside a matmul calibration on the same cores (``learner_speed.matmul_gflops``). The parts overlap a little with the
-update's own fusion, so they need not sum to it exactly. Pinned to one core by default
+parts can be compared with the whole update. The parts overlap a little with the
+update's own fusion, so they need not sum to it exactly. Each part's floating-point
+operations are XLA's own count of its compiled program (``cost_analysis``), and the whole
+update's rate is set beside a matmul calibration on the same cores
+(``learner_speed.matmul_gflops``). Pinned to one core by default
 (``--cores``) so that the figures do not depend on how XLA splits work across threads.
 Prints a table and writes benchmarks/results/update_breakdown.json.
 
