@@ -77,20 +77,23 @@ CLOSE_HEIGHT = 0.012  # above red's bottom: the scripted teacher closes below th
 YAW_OFF = 0.15  # rad: the scripted teacher's approach starts to rise at this grasp-yaw error
 
 
+def _open_over_red(proprio: np.ndarray, objects: np.ndarray, xy: float) -> tuple[np.ndarray, np.ndarray]:
+    """The pinch's offset from red's centre, and where it is within ``xy`` of red in x-y with the fingers open."""
+    rel = proprio[:, PINCH] - objects[:, RED]
+    return rel, (np.abs(rel[:, 0]) < xy) & (np.abs(rel[:, 1]) < xy) & (proprio[:, GAP] > 0.05)
+
+
 def hover_mask(proprio: np.ndarray, objects: np.ndarray, xy: float) -> np.ndarray:
     """States with the pinch over red: within ``xy`` in x-y, 2.5-4 cm above its centre, gripper open."""
-    rel = proprio[:, PINCH] - objects[:, RED]
-    is_open = proprio[:, GAP] > 0.05
-    return (np.abs(rel[:, 0]) < xy) & (np.abs(rel[:, 1]) < xy) & (rel[:, 2] > 0.025) & (rel[:, 2] < 0.04) & is_open
+    rel, over = _open_over_red(proprio, objects, xy)
+    return over & (rel[:, 2] > 0.025) & (rel[:, 2] < 0.04)
 
 
 def descent_mask(proprio: np.ndarray, objects: np.ndarray, sizes: np.ndarray, xy: float) -> np.ndarray:
     """States with the pinch over red within ``xy``, between the teacher's close height and red's top, open."""
-    rel = proprio[:, PINCH] - objects[:, RED]
+    rel, over = _open_over_red(proprio, objects, xy)
     red_half = sizes[:, 2]
-    is_open = proprio[:, GAP] > 0.05
-    return ((np.abs(rel[:, 0]) < xy) & (np.abs(rel[:, 1]) < xy) & (rel[:, 2] > CLOSE_HEIGHT - red_half)
-            & (rel[:, 2] < red_half) & is_open)
+    return over & (rel[:, 2] > CLOSE_HEIGHT - red_half) & (rel[:, 2] < red_half)
 
 
 def largest_command(action: np.ndarray) -> str:
@@ -118,6 +121,12 @@ def _descent_split(z: np.ndarray, yaw_error: np.ndarray, student_z: np.ndarray) 
     return {**_vertical_split(z), "rises_yaw_off": mean(off[rises]),
             "teacher_z_aligned": mean(z[~off]), "student_z_aligned": mean(student_z[~off]),
             "teacher_z_yaw_off": mean(z[off]), "student_z_yaw_off": mean(student_z[off])}
+
+
+def _z_means(split: dict, where: str) -> str:
+    """"teacher / student" mean vertical commands of a descent split, ``where`` "aligned" or "yaw_off"."""
+    values = (split[f"{who}_z_{where}"] for who in ("teacher", "student"))
+    return " / ".join("-" if v is None else f"{v:+.2f}" for v in values)
 
 
 def end_class(student_action: np.ndarray, teacher_action: np.ndarray, proprio: np.ndarray, stacked: bool,
@@ -255,12 +264,8 @@ def report(result: dict) -> None:
             print(f"teacher's vertical command at the descent states over red of the {source} episodes: "
                   f"{split['states']} states, descend {100 * split['descends']:.0f} %, "
                   f"rise {100 * split['rises']:.0f} %{rises_off}")
-            def means(where: str) -> str:
-                values = (split[f"{who}_z_{where}"] for who in ("teacher", "student"))
-                return " / ".join("-" if v is None else f"{v:+.2f}" for v in values)
-
-            print(f"  mean vertical command there, teacher / trained student: grasp yaw aligned {means('aligned')}, "
-                  f"over {YAW_OFF} rad off {means('yaw_off')}")
+            print(f"  mean vertical command there, teacher / trained student: grasp yaw aligned "
+                  f"{_z_means(split, 'aligned')}, over {YAW_OFF} rad off {_z_means(split, 'yaw_off')}")
     if result["hover_states"]:
         print(f"teacher's vertical command at {result['hover_states']} stored hover states over red: descend "
               f"(< -0.5) {100 * result['hover_teacher_descends']:.0f} %, rise (> 0.5) "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from functools import cache
 from pathlib import Path
 
 ROOT = Path(__file__).parents[1]
@@ -15,9 +16,10 @@ def heading_anchor(heading: str) -> str:
     return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
 
 
-def anchors(path: Path) -> set[str]:
+@cache
+def anchors(path: Path) -> frozenset[str]:
     text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
-    return {heading_anchor(h) for h in re.findall(r"^#+ (.+)$", text, flags=re.M)}
+    return frozenset(heading_anchor(h) for h in re.findall(r"^#+ (.+)$", text, flags=re.M))
 
 
 def test_heading_anchor_follows_github():

@@ -104,6 +104,12 @@ def _turn_needed(target: float, yaw: float) -> float:
     return abs(_reachable_yaw(target, yaw) - yaw)
 
 
+def _object_poses(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """A batch's object poses ``(B, 3, 7)`` and half sizes ``(B, 3, 3)`` (red, blue, green)."""
+    poses = np.atleast_2d(obs["objects"])[:, :21].reshape(-1, 3, 7)
+    return poses, np.atleast_2d(obs["object_sizes"]).reshape(-1, 3, 3)
+
+
 def _yaw_of(quat: np.ndarray) -> float:
     w, x, y, z = quat
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
@@ -140,9 +146,7 @@ class ScriptedTeacher:
                 "make the environment with obs_mode='state' or 'both'"
             )
         proprio = np.concatenate([np.atleast_2d(obs["proprio"])[:, :6], np.atleast_2d(obs["previous_action"])], axis=-1)
-        objects = np.atleast_2d(obs["objects"])
-        sizes = np.atleast_2d(obs["object_sizes"])
-        rows = [self._act(p, o[:21].reshape(3, 7), s.reshape(3, 3)) for p, o, s in zip(proprio, objects, sizes)]
+        rows = [self._act(p, poses, half) for p, poses, half in zip(proprio, *_object_poses(obs))]
         mean = np.stack([r[0] for r in rows]).astype(np.float32)
         close = np.array([r[1] for r in rows])
         logits = np.where(close[:, None], [-GRIPPER_LOGIT, GRIPPER_LOGIT], [GRIPPER_LOGIT, -GRIPPER_LOGIT])
@@ -211,13 +215,8 @@ class ScriptedTeacher:
         """Per state of a batch: how far (rad, unsigned) the wrist must still turn to this
         teacher's grasp yaw over red, the error its approach ramps on (rise when 0.15-0.6 off)."""
         yaws = np.atleast_2d(obs["proprio"])[:, 3]
-        objects, sizes = np.atleast_2d(obs["objects"]), np.atleast_2d(obs["object_sizes"])
-        errors = []
-        for yaw, o, s in zip(yaws, objects, sizes):
-            poses, half = o[:21].reshape(3, 7), s.reshape(3, 3)
-            grasp_yaw = self._grasp_yaw(poses[0], half[0], poses[1])
-            errors.append(_turn_needed(grasp_yaw, float(yaw)))
-        return np.array(errors)
+        return np.array([_turn_needed(self._grasp_yaw(poses[0], half[0], poses[1]), float(yaw))
+                         for yaw, poses, half in zip(yaws, *_object_poses(obs))])
 
     def _grasp_yaw(self, red: np.ndarray, red_half: np.ndarray, green: np.ndarray) -> float:
         """Gripper yaw that closes the fingers across red's narrower horizontal side."""
