@@ -11,20 +11,29 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 
+TEACHER_HELP = ("mastery, generalization, generalist (ministack's learned one), or the path of a policy file "
+                "(robotime export-policy) or trained run directory")
+
+
 def _add_task_args(p: argparse.ArgumentParser, triplet_all: bool = False) -> None:
     p.add_argument("--task", default="ministack", help="task name (default: ministack)")
     p.add_argument("--triplet", default="1", help="object triplet: 1-5, train, heldout" + (", or all" if triplet_all else ""))
     p.add_argument("--seed", type=int, default=0)
 
 
-def teacher_policy(task: str, teacher: str, triplet: str):
-    """A state environment and the teacher's mode action on it (picklable by name)."""
+def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | None = None):
+    """A state environment and the teacher's mode action on it (picklable by name), or,
+    with ``sampled_seed``, actions sampled from its distribution by a generator of that seed."""
     from robotime.tasks.registry import make_env
     from robotime.teachers.base import batch_obs
     from robotime.teachers.registry import make_teacher
 
     act = make_teacher(task, teacher, triplet)
-    return make_env(task, triplet, obs_mode="state"), lambda o: act(batch_obs(o)).mode()[0]
+    env = make_env(task, triplet, obs_mode="state")
+    if sampled_seed is None:
+        return env, lambda o: act(batch_obs(o)).mode()[0]
+    rng = np.random.default_rng(sampled_seed)
+    return env, lambda o: act(batch_obs(o)).sample(rng)[0]
 
 
 def teacher_table(policy_for: Callable[[str], tuple[Any, Callable]], triplets: Sequence[str], episodes: int,
@@ -57,11 +66,17 @@ def _teacher_eval(args: argparse.Namespace) -> int:
 
     from robotime.tasks.registry import test_triplets
 
+    from robotime.teachers.registry import teacher_version
+
     triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
-    per_triplet = teacher_table(partial(teacher_policy, args.task, args.teacher), triplets, args.episodes,
-                                args.seed, args.workers, args.teacher, not args.quiet)
+    sampled_seed = args.seed if args.sampled else None
+    per_triplet = teacher_table(partial(teacher_policy, args.task, args.teacher, sampled_seed=sampled_seed),
+                                triplets, args.episodes, args.seed, args.workers,
+                                f"{args.teacher}{', sampled' if args.sampled else ''}", not args.quiet)
     if args.json:
-        out = {"task": args.task, "teacher": args.teacher, "episodes": args.episodes, "per_triplet": per_triplet}
+        out = {"task": args.task, "teacher": args.teacher, "teacher_version": teacher_version(args.task, args.teacher),
+               "actions": "sampled" if args.sampled else "mode", "episodes": args.episodes,
+               "per_triplet": per_triplet}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0
@@ -113,6 +128,16 @@ def _export_minari(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export_policy(args: argparse.Namespace) -> int:
+    from robotime.policy import load_policy
+
+    policy = load_policy(args.run)
+    path = policy.save(args.out)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, digest {policy.digest}): the {policy.source.get('method')} "
+          f"student of {args.run}; use it with --teacher {path} or robotime.load_policy({str(path)!r})")
+    return 0
+
+
 def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
     """One option per RunConfig field (``--offline-fraction`` for ``offline_fraction``)."""
     import dataclasses
@@ -125,6 +150,12 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
         flag = "--" + f.name.replace("_", "-")
         if f.name in ("hidden", "critic_head"):
             p.add_argument(flag, type=lambda v: tuple(int(x) for x in v.split(",")), help="layer sizes, e.g. 256,256")
+        elif f.name == "teacher":
+            p.add_argument(flag, help=TEACHER_HELP)
+        elif f.name == "method":
+            from robotime.agents.methods import METHODS
+
+            p.add_argument(flag, help=f"one of {', '.join(sorted(METHODS))} (default {f.default})")
         elif f.name == "beta":
             p.add_argument(flag, type=float, help="teacher share of the prior mixture (default: the method's)")
         else:
@@ -239,8 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("teacher-eval", help="success rate of a teacher per triplet, with 95 %% CIs")
     _add_task_args(p, triplet_all=True)
-    p.add_argument("--teacher", required=True, help="mastery or generalization")
+    p.add_argument("--teacher", required=True, help=TEACHER_HELP)
     p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--sampled", action="store_true", help="act with sampled actions instead of the mode")
     p.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
     p.add_argument("--json", help="write the results to this JSON file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -248,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("collect", help="collect teacher episodes into an episode store (resumes)")
     _add_task_args(p)
-    p.add_argument("--teacher", required=True, help="mastery or generalization")
+    p.add_argument("--teacher", required=True, help=TEACHER_HELP)
     p.add_argument("--episodes", type=int, required=True, help="episodes the store should hold")
     p.add_argument("--out", required=True, help="store directory")
     p.add_argument("--obs-mode", default="state", choices=["state", "vision"],
@@ -262,6 +294,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="Minari dataset id, e.g. robotime/ministack-1-generalization-v0")
     p.add_argument("--root", help="Minari datasets directory (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)")
     p.set_defaults(func=_export_minari)
+
+    p = sub.add_parser("export-policy", help="write a trained run's policy to one file (a teacher, or load_policy)")
+    p.add_argument("run", help="run directory (finished or checkpointed)")
+    p.add_argument("--out", required=True, help="policy file to write")
+    p.set_defaults(func=_export_policy)
 
     p = sub.add_parser("render", help="save an image of each camera")
     _add_task_args(p)

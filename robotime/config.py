@@ -20,6 +20,8 @@ class ConfigError(ValueError):
 class RunConfig:
     """One run of one method on one task/triplet/teacher under a budget of episodes.
 
+    teacher           a teacher name (mastery, generalization; on ministack also the learned
+                      generalist) or the path of a policy file or trained run directory
     budget            N: episodes of robot time, offline (teacher) and online (student)
     offline_fraction  p: n_offline = round(p·N) teacher episodes, the rest online
     updates_per_step  gradient steps per environment step of the student (paper: 0.2)
@@ -96,7 +98,7 @@ class RunConfig:
     def __post_init__(self) -> None:
         from robotime.agents.methods import METHODS
         from robotime.tasks.registry import TASKS, triplet_names
-        from robotime.teachers.registry import TEACHER_NAMES
+        from robotime.teachers.registry import check_teacher_name
 
         def bad(name: str, why: str) -> ConfigError:
             return ConfigError(f"RunConfig.{name}={getattr(self, name)!r}: {why}")
@@ -110,8 +112,10 @@ class RunConfig:
             raise bad("task", f"unknown task; choose one of {TASKS}")
         if self.triplet not in triplet_names(self.task):
             raise bad("triplet", f"choose one of {triplet_names(self.task)}")
-        if self.teacher not in TEACHER_NAMES:
-            raise bad("teacher", f"choose one of {TEACHER_NAMES}")
+        try:
+            check_teacher_name(self.task, self.teacher)
+        except ValueError as err:
+            raise bad("teacher", str(err)) from None
         if self.method not in METHODS:
             raise bad("method", f"unknown method; choose one of {sorted(METHODS)}")
         if self.obs_mode not in ("state", "vision"):

@@ -49,7 +49,7 @@ from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_s
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
-from robotime.teachers.registry import make_teacher, teacher_version
+from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
 
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
 
@@ -199,7 +199,7 @@ class Run:
         c = self.config
         cache = None if self.custom_env or self.custom_teacher else (
             Path(c.dataset_cache)
-            / f"teacher-eval-{c.task}-{c.triplet}-{c.teacher}-{teacher_version(c.task, c.teacher)}-m{c.eval_episodes}"
+            / f"teacher-eval-{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}-m{c.eval_episodes}"
               f"-s{c.seed}.json")
         if cache is not None and cache.exists():
             d = json.loads(cache.read_text())
@@ -394,7 +394,7 @@ def dataset_name(c: RunConfig) -> str:
     """The cache key of a run's teacher dataset: every run with the same task, triplet,
     teacher (and its version), observations, size and seed trains on the same episodes
     (as in the paper)."""
-    return (f"{c.task}-{c.triplet}-{c.teacher}-{teacher_version(c.task, c.teacher)}-"
+    return (f"{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}-"
             f"{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-n{c.n_offline}-s{c.seed}")
 
 

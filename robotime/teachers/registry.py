@@ -1,38 +1,85 @@
-"""Teacher names -> teachers. The names ``mastery`` and ``generalization`` mean the same
-thing for every task: a strong and a clearly weaker teacher (the paper's table 2)."""
+"""Teacher names and policy files -> teachers.
+
+The names ``mastery`` and ``generalization`` mean the same thing for every task: a
+strong and a clearly weaker teacher (the paper's table 2). ``generalist`` is
+ministack's learned generalization teacher: one robotime policy trained on the
+``train`` shapes only and run on the test triplets (``benchmarks/make_generalist.py``),
+shipped inside the package. Any other teacher string is a path to a policy file
+(``robotime export-policy``) or a trained run directory (``robotime.policy``).
+"""
 
 from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
 
 from robotime.tasks.registry import _check_task
 from robotime.teachers.base import Teacher
 from robotime.teachers.rgb_stacking_specialists import SpecialistTeacher
 from robotime.teachers.scripted import ScriptedTeacher
 
-TEACHER_NAMES = ("mastery", "generalization")
+TEACHER_NAMES = ("mastery", "generalization", "generalist")
+GENERALIST_FILE = Path(__file__).with_name("ministack_generalist.policy")
 # RGB-stacking's generalization teacher: one released specialist applied to every
 # triplet (as the paper's teacher is one policy for all). Triplet 5's stacks 87 % of its
 # own episodes and far fewer of triplets 1-3 (benchmarks/rgb_teacher_fidelity.py).
 RGB_GENERALIZATION_SPECIALIST = "5"
 
 
+def check_teacher_name(task: str, teacher: str) -> None:
+    """Fail with the choices when ``teacher`` is neither a name of ``task``'s nor a policy path."""
+    _check_task(task)
+    if teacher == "generalist" and task != "ministack":
+        raise ValueError(f"the generalist teacher is ministack's; on {task} choose mastery or generalization, "
+                         "or give a policy file trained on it")
+    if teacher not in TEACHER_NAMES and not Path(teacher).exists():
+        raise ValueError(f"unknown teacher {teacher!r}: choose one of {TEACHER_NAMES}, or give the path of a policy "
+                         "file ('robotime export-policy') or of a trained run directory")
+
+
+def _policy_path(teacher: str) -> Path | None:
+    if teacher == "generalist":
+        return GENERALIST_FILE
+    return None if teacher in TEACHER_NAMES else Path(teacher)
+
+
+@lru_cache(maxsize=8)
+def _policy_digest(path: Path, mtime: float) -> str:
+    from robotime.policy import load_policy
+
+    return load_policy(path).digest
+
+
 def teacher_version(task: str, name: str) -> str:
-    """What identifies the behaviour of a named teacher: it keys the teacher datasets and
-    evaluations that runs cache, so that a changed teacher never reuses old episodes."""
-    if name not in TEACHER_NAMES:
-        raise ValueError(f"unknown teacher {name!r}; choose one of {TEACHER_NAMES}")
+    """What identifies the behaviour of a teacher: it keys the teacher datasets and
+    evaluations that runs cache, so that a changed teacher never reuses old episodes. A
+    learned teacher's is a hash of its weights."""
+    check_teacher_name(task, name)
+    path = _policy_path(name)
+    if path is not None:
+        stamp = (path / "checkpoint.msgpack" if path.is_dir() else path).stat().st_mtime
+        return f"sha-{_policy_digest(path.resolve(), stamp)}"
     if task == "rgb-stacking":
         return "released"
-    _check_task(task)
     return f"v{ScriptedTeacher.VERSION}"
 
 
+def teacher_key(task: str, name: str) -> str:
+    """A teacher's name and version for cache file names (a path teacher is 'policy')."""
+    return f"{name if name in TEACHER_NAMES else 'policy'}-{teacher_version(task, name)}"
+
+
 def make_teacher(task: str, name: str, triplet: str) -> Teacher:
-    """The named teacher for a task and triplet: on rgb-stacking the mastery teacher is
+    """The teacher for a task and triplet: on rgb-stacking the mastery teacher is
     DeepMind's released specialist of the triplet and the generalization teacher the
-    specialist of triplet 5 on every triplet; on ministack both are scripted."""
-    if name not in TEACHER_NAMES:
-        raise ValueError(f"unknown teacher {name!r}; choose one of {TEACHER_NAMES}")
+    specialist of triplet 5 on every triplet; on ministack both are scripted, and the
+    generalist (or a policy path) is a learned robotime policy."""
+    from robotime.policy import load_policy
+
+    check_teacher_name(task, name)
+    path = _policy_path(name)
+    if path is not None:
+        return load_policy(path)
     if task == "rgb-stacking":
         return SpecialistTeacher(RGB_GENERALIZATION_SPECIALIST if name == "generalization" else triplet)
-    _check_task(task)
     return ScriptedTeacher(name)

@@ -1,0 +1,218 @@
+"""A trained policy as one object and one file: act with it, export it, teach with it.
+
+``load_policy(path)`` reads a finished (or checkpointed) run directory or a policy file
+written by ``Policy.save`` (``robotime export-policy RUN --out FILE``) and returns a
+``Policy``:
+
+- ``policy.act(obs, deterministic=True)``: the raw environment observation (one, or a
+  batch with a leading axis) in, the environment's action out;
+- ``policy.distribution(obs)``: the ``ActionDistribution`` it acts from;
+- ``policy(obs)``: the same for a batch, so a policy is a ``Teacher`` and relabels
+  episodes like every other teacher.
+
+A policy file is one flax-msgpack dictionary: the format name and version, the actor's
+weights, its network sizes, the observation spec it reads (keys, per-step shapes and
+dtypes of the network's inputs), the observation normaliser, what it sees of its
+previous action, the action layout, and where it came from (method, task, triplet,
+teacher, seed). ``policy.digest`` hashes what decides its behaviour (weights, spec,
+normaliser, sizes): teacher datasets and evaluations are cached under it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Mapping
+
+import flax.serialization
+import jax
+import numpy as np
+
+from robotime.agents.networks import Actor, NetworkConfig, ObsField, ObsSpec, dummy_obs
+from robotime.data.normalization import ObsNormalizer
+from robotime.distributions import ACTION_DIMS, ARM_DIMS, GRIPPER_CLASSES, ActionDistribution
+
+POLICY_FORMAT = "robotime-policy"
+POLICY_VERSION = 1
+ACTION_LAYOUT = {"arm_dims": ARM_DIMS, "arm_low": -1.0, "arm_high": 1.0, "gripper_classes": GRIPPER_CLASSES}
+PREVIOUS_ACTION = "previous_action"
+
+
+class PolicyError(ValueError):
+    """A policy file or run that cannot be read, or an observation it cannot act on."""
+
+
+class Policy:
+    """An actor network with its weights and the observation pipeline it was trained with."""
+
+    def __init__(self, spec: ObsSpec, network: NetworkConfig, params: Any, normalizer: ObsNormalizer,
+                 previous_action: str = "none", source: Mapping[str, Any] | None = None):
+        self.spec, self.network, self.normalizer = spec, network, normalizer
+        self.previous_action, self.source = previous_action, dict(source or {})
+        self.actor = Actor(spec, network)
+        template = self.actor.init(jax.random.PRNGKey(0), dummy_obs(spec))
+        try:
+            self.params = flax.serialization.from_state_dict(template, params)
+        except (ValueError, KeyError) as err:
+            raise PolicyError(f"the policy's weights do not fit its network ({err})") from err
+        fits = jax.tree.map(lambda t, x: np.shape(t) == np.shape(x), template, self.params)
+        if not all(jax.tree.leaves(fits)):
+            raise PolicyError("the policy's weight shapes differ from its network's sizes")
+        self._apply = jax.jit(self.actor.apply)
+
+    # -- acting ----------------------------------------------------------------------
+    def _raw_shape(self, field: ObsField) -> tuple[int, ...]:
+        """The per-step shape the environment must give for a network input."""
+        return (ACTION_DIMS,) if field.key == PREVIOUS_ACTION and self.previous_action == "gripper" else field.shape
+
+    def _inputs(self, obs: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], bool]:
+        """The network's inputs of raw observations, and whether they were one step (unbatched)."""
+        if not isinstance(obs, Mapping):
+            raise PolicyError(f"a policy acts on a dict of observations; got {type(obs).__name__}")
+        missing = [f.key for f in self.spec if f.key not in obs]
+        if missing:
+            raise PolicyError(f"the observation lacks the keys {missing} that the policy reads (it has "
+                              f"{sorted(obs)}; the policy reads {[f.key for f in self.spec]}, as trained on "
+                              f"{self._trained_on()})")
+        first = self.spec[0]
+        single = np.ndim(obs[first.key]) == len(first.shape)
+        seen = {}
+        for f in self.spec:
+            x = np.asarray(obs[f.key])
+            shape = x.shape if single else x.shape[1:]
+            if shape != self._raw_shape(f):
+                raise PolicyError(f"observation {f.key!r} has per-step shape {shape}; the policy reads "
+                                  f"{self._raw_shape(f)} (trained on {self._trained_on()})")
+            seen[f.key] = x[None] if single else x
+        seen = self.normalizer(seen, list(seen))
+        if self.previous_action == "gripper":
+            seen[PREVIOUS_ACTION] = seen[PREVIOUS_ACTION][..., -1:]
+        return seen, single
+
+    def _trained_on(self) -> str:
+        s = self.source
+        return f"{s.get('task', '?')} triplet {s.get('triplet', '?')}" if s else "an unknown task"
+
+    def distribution(self, obs: Mapping[str, Any]) -> ActionDistribution:
+        """The action distribution at one observation or a batch (leading axis kept as given)."""
+        inputs, single = self._inputs(obs)
+        dist = ActionDistribution.from_params(jax.device_get(self._apply(self.params, inputs)))
+        return dist[0] if single else dist
+
+    def __call__(self, obs: Mapping[str, np.ndarray]) -> ActionDistribution:
+        """The teacher protocol: batched observations in, a batch of distributions out."""
+        return self.distribution(obs)
+
+    def act(self, obs: Mapping[str, Any], deterministic: bool = True,
+            rng: np.random.Generator | None = None) -> np.ndarray:
+        """The action for one observation (or a batch): the mode, or a sample with ``deterministic=False``."""
+        inputs, single = self._inputs(obs)
+        dist = ActionDistribution.from_params(jax.device_get(self._apply(self.params, inputs)))
+        action = dist.mode() if deterministic else dist.sample(rng or np.random.default_rng())
+        return action[0] if single else action
+
+    # -- the file --------------------------------------------------------------------
+    def _behaviour(self) -> dict[str, Any]:
+        return {
+            "spec": [[f.key, list(f.shape), f.dtype] for f in self.spec],
+            "network": {"hidden_sizes": list(self.network.hidden_sizes), "min_std": self.network.min_std,
+                        "init_std": self.network.init_std, "camera_channels": list(self.network.camera_channels),
+                        "camera_features": self.network.camera_features},
+            "normalizer": {"mean": {k: v.tolist() for k, v in self.normalizer.mean.items()},
+                           "std": {k: v.tolist() for k, v in self.normalizer.std.items()}},
+            "previous_action": self.previous_action,
+            "action_layout": ACTION_LAYOUT,
+        }
+
+    @property
+    def digest(self) -> str:
+        """sha256 (first 16 hex digits) of the weights and of everything else that decides the actions."""
+        h = hashlib.sha256(json.dumps(self._behaviour(), sort_keys=True).encode())
+        for leaf in jax.tree.leaves(jax.device_get(self.params)):
+            h.update(np.ascontiguousarray(leaf, np.float32).tobytes())
+        return h.hexdigest()[:16]
+
+    def to_bytes(self) -> bytes:
+        return flax.serialization.msgpack_serialize({
+            "format": POLICY_FORMAT, "version": POLICY_VERSION, "behaviour": json.dumps(self._behaviour()),
+            "source": json.dumps(self.source),
+            "params": flax.serialization.to_state_dict(jax.device_get(self.params)),
+        })
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(self.to_bytes())
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def from_bytes(cls, data: bytes, origin: str = "the data") -> "Policy":
+        fix = "export one with 'robotime export-policy RUN --out FILE'"
+        try:
+            payload = flax.serialization.msgpack_restore(data)
+        except Exception as err:  # msgpack raises several unrelated types on bad input
+            raise PolicyError(f"{origin} is not a robotime policy file (unreadable: {err}); {fix}") from None
+        if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+            raise PolicyError(f"{origin} is not a robotime policy file; {fix}")
+        if not isinstance(payload.get("version"), int) or payload["version"] > POLICY_VERSION:
+            raise PolicyError(f"{origin} is policy format version {payload.get('version')}; this robotime reads "
+                              f"versions up to {POLICY_VERSION}: upgrade robotime")
+        try:
+            behaviour, source = json.loads(payload["behaviour"]), json.loads(payload["source"])
+            spec = tuple(ObsField(k, tuple(shape), dtype) for k, shape, dtype in behaviour["spec"])
+            net = behaviour["network"]
+            network = NetworkConfig(hidden_sizes=tuple(net["hidden_sizes"]), min_std=net["min_std"],
+                                    init_std=net["init_std"], camera_channels=tuple(net["camera_channels"]),
+                                    camera_features=net["camera_features"])
+            norm = behaviour["normalizer"]
+            normalizer = ObsNormalizer({k: np.asarray(v, np.float32) for k, v in norm["mean"].items()},
+                                       {k: np.asarray(v, np.float32) for k, v in norm["std"].items()})
+            layout, previous_action = behaviour["action_layout"], behaviour["previous_action"]
+            params = payload["params"]
+        except (KeyError, TypeError, ValueError) as err:
+            raise PolicyError(f"{origin} is a truncated or corrupt robotime policy file ({err!r}); {fix}") from None
+        if layout != ACTION_LAYOUT:
+            raise PolicyError(f"{origin} acts with the action layout {layout}; this robotime speaks {ACTION_LAYOUT}")
+        try:
+            return cls(spec, network, params, normalizer, previous_action, source)
+        except PolicyError as err:
+            raise PolicyError(f"{origin}: {err}") from None
+
+    @classmethod
+    def from_run(cls, run_dir: str | Path) -> "Policy":
+        """The student of a run directory at its last checkpoint."""
+        from robotime.config import RunConfig
+
+        run_dir = Path(run_dir)
+        needed = [run_dir / n for n in ("config.json", "checkpoint.msgpack", "normalizer.json")]
+        absent = [p.name for p in needed if not p.exists()]
+        if absent:
+            raise PolicyError(f"{run_dir} is not a trained run directory (it lacks {absent}): give a run that "
+                              "'robotime train' has checkpointed, or a policy file")
+        config = RunConfig.load(needed[0])
+        try:
+            checkpoint = flax.serialization.msgpack_restore(needed[1].read_bytes())
+            learner = json.loads(checkpoint["learner"])
+            params = checkpoint["state"]["actor_params"]
+        except Exception as err:  # msgpack raises several unrelated types on bad input
+            raise PolicyError(f"{needed[1]} is not a readable learner checkpoint ({err!r}); train the run again "
+                              "or resume it to write a new one") from None
+        spec = tuple(ObsField(k, tuple(shape), dtype) for k, shape, dtype in learner["obs"])
+        source = {"method": config.method, "task": config.task, "triplet": config.triplet,
+                  "teacher": config.teacher, "seed": config.seed, "budget": config.budget,
+                  "gradient_steps": int(checkpoint["state"]["step"]), "run": str(run_dir)}
+        return cls(spec, NetworkConfig(hidden_sizes=config.hidden), params, ObsNormalizer.load(needed[2]),
+                   config.student_previous_action, source)
+
+
+def load_policy(path: str | Path) -> Policy:
+    """A policy file or a trained run directory, ready to act (see module docstring)."""
+    path = Path(path)
+    if path.is_dir():
+        return Policy.from_run(path)
+    if not path.exists():
+        raise PolicyError(f"no policy file or run directory at {path}")
+    return Policy.from_bytes(path.read_bytes(), origin=str(path))

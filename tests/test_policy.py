@@ -1,0 +1,93 @@
+"""A trained policy as a file and a teacher: round trip, mismatch errors, runs taught by one."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from robotime.cli import main
+from robotime.config import ConfigError, RunConfig
+from robotime.policy import POLICY_VERSION, PolicyError, load_policy
+from robotime.run.loop import dataset_name, load_trained, train
+from robotime.tasks.ministack.env import MiniStackEnv
+from robotime.teachers.registry import teacher_version
+
+TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
+            offline_eval_every=5, checkpoint_every=1)
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    """A tiny BC run that sees its last gripper command (so that path is covered too)."""
+    out = tmp_path_factory.mktemp("runs") / "bc"
+    config = RunConfig(**TINY, method="bc", budget=2, offline_fraction=1.0, offline_updates=10,
+                       student_previous_action="gripper", dataset_cache=str(out.parent / "datasets"))
+    train(config, out, show_progress=False)
+    return out
+
+
+def _observations(n: int, triplet: str = "4") -> dict[str, np.ndarray]:
+    env = MiniStackEnv(triplet=triplet)
+    obs = [env.reset(seed=s)[0] for s in range(n)]
+    return {k: np.stack([o[k] for o in obs]) for k in obs[0]}
+
+
+def test_the_exported_file_gives_the_run_students_distribution(trained_run, tmp_path):
+    run, learner, state = load_trained(trained_run)
+    obs = _observations(5)
+    expected = jax.device_get(learner.actor.apply(state.actor_params, run._student_obs(obs)))
+    assert main(["export-policy", str(trained_run), "--out", str(tmp_path / "p.policy")]) == 0
+    for policy in (load_policy(trained_run), load_policy(tmp_path / "p.policy")):
+        dist = policy(obs)
+        for key, value in expected.items():
+            np.testing.assert_allclose(dist.params()[key], value, atol=1e-6)
+        one = {k: v[0] for k, v in obs.items()}
+        np.testing.assert_allclose(policy.act(one), dist.mode()[0], atol=1e-6)
+        assert policy.act(one, deterministic=False, rng=np.random.default_rng(0)).shape == (5,)
+    assert load_policy(trained_run).digest == load_policy(tmp_path / "p.policy").digest
+    assert load_policy(tmp_path / "p.policy").source["method"] == "bc"
+
+
+def test_mismatched_observations_are_one_line_errors_naming_what_differs(trained_run):
+    policy = load_policy(trained_run)
+    obs = _observations(2)
+    with pytest.raises(PolicyError, match=r"lacks the keys \['objects'\]"):
+        policy({k: v for k, v in obs.items() if k != "objects"})
+    with pytest.raises(PolicyError, match=r"'proprio' has per-step shape \(3,\)"):
+        policy({**obs, "proprio": obs["proprio"][:, :3]})
+
+
+def test_corrupt_truncated_and_newer_policy_files_are_refused(trained_run, tmp_path):
+    import flax.serialization
+
+    good = load_policy(trained_run).to_bytes()
+    (tmp_path / "junk.policy").write_bytes(b"\x00not a policy at all")
+    (tmp_path / "cut.policy").write_bytes(good[: len(good) // 2])
+    payload = flax.serialization.msgpack_restore(good)
+    (tmp_path / "new.policy").write_bytes(flax.serialization.msgpack_serialize({**payload, "version": POLICY_VERSION + 1}))
+    (tmp_path / "keys.policy").write_bytes(flax.serialization.msgpack_serialize({**payload, "behaviour": "{}"}))
+    for name, message in [("junk", "not a robotime policy file"), ("cut", "not a robotime policy file"),
+                          ("new", f"version {POLICY_VERSION + 1}; this robotime reads versions up to"),
+                          ("keys", "truncated or corrupt")]:
+        with pytest.raises(PolicyError, match=message):
+            load_policy(tmp_path / f"{name}.policy")
+    with pytest.raises(PolicyError, match="no policy file or run directory"):
+        load_policy(tmp_path / "absent.policy")
+    with pytest.raises(PolicyError, match="not a trained run directory"):
+        load_policy(tmp_path)
+
+
+def test_a_policy_file_teaches_a_run_and_keys_its_caches_by_its_weights(trained_run, tmp_path):
+    path = load_policy(trained_run).save(tmp_path / "teacher.policy")
+    config = RunConfig(**TINY, method="r-crr", budget=2, offline_fraction=0.5, updates_per_step=0.01,
+                       teacher=str(path), dataset_cache=str(tmp_path / "datasets"))
+    assert f"policy-{teacher_version('ministack', str(path))}" in dataset_name(config)
+    assert teacher_version("ministack", str(path)) == f"sha-{load_policy(path).digest}"
+    result = train(config, tmp_path / "run", show_progress=False)
+    assert result["teacher"] == str(path) and result["episodes_used"] == 2
+    stored = json.loads(next((tmp_path / "datasets").glob("*/store.json")).read_text())
+    assert stored["teacher_version"] == teacher_version("ministack", str(path))
+    with pytest.raises(ConfigError, match="unknown teacher"):
+        RunConfig(teacher=str(tmp_path / "absent.policy"))
+
