@@ -10,6 +10,7 @@ from typing import Any
 
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
+TD_NEXT_ACTION = ("sampled", "mode")
 
 
 class ConfigError(ValueError):
@@ -52,6 +53,10 @@ class RunConfig:
                       learns to repeat its last action), "gripper" (only its last component,
                       the gripper command, which the teacher's close decision reads), "all"
                       (the whole vector)
+    td_next_action    the next action of the critic's TD target: "sampled" from the policy (the
+                      paper's; the critic values the sampled policy) or its "mode" (the
+                      critic values the deterministic policy that is evaluated; CRR's
+                      advantage baseline is then Q at the mode)
     hidden            layer sizes of each network's observation MLP
     critic_head       layer sizes of the critic's action-dependent head, after the
                       observation MLP (the action enters at its first layer)
@@ -86,6 +91,7 @@ class RunConfig:
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
     student_previous_action: str = "none"
+    td_next_action: str = "sampled"
     hidden: tuple[int, ...] = (256, 256)
     critic_head: tuple[int, ...] = (128,)
     eval_every: int = 50
@@ -122,6 +128,8 @@ class RunConfig:
             raise bad("obs_mode", "the student observes 'state' or 'vision' (cameras + proprioception)")
         if self.student_previous_action not in STUDENT_PREVIOUS_ACTION:
             raise bad("student_previous_action", f"choose one of {STUDENT_PREVIOUS_ACTION}")
+        if self.td_next_action not in TD_NEXT_ACTION:
+            raise bad("td_next_action", f"choose one of {TD_NEXT_ACTION}")
         if self.budget < 1:
             raise bad("budget", "the budget is a number of episodes, at least 1")
         if not 0.0 <= self.offline_fraction <= 1.0:

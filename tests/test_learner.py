@@ -192,3 +192,37 @@ def test_r_crr_moves_actor_toward_better_action():
     assert mean_x > 0.25, (mean_x, history[-1])
     assert history[-1]["critic_loss"] < 0.5 * history[0]["critic_loss"]
     np.testing.assert_allclose(history[-1]["q_mean"], 4.0, atol=0.5)  # half the batch earns 8
+
+
+@pytest.mark.parametrize("method", ["r-crr", "crr"])
+def test_a_mode_td_target_bootstraps_with_the_policys_mode_action(method):
+    """critic_loss with ``next_action="mode"`` is the cross-entropy to R + g Z'(s', mode pi(s')),
+    worked out here from the networks by hand, and differs from that at a sampled next action."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from robotime import distributions
+    from robotime.agents.critic import categorical_td_loss
+
+    config = dataclasses.replace(CONFIG, critic=CriticConfig(next_action="mode"))
+    mode_learner = Learner(method, SPEC, config, obs_keys=STATE_KEYS)
+    state = mode_learner.init(jax.random.PRNGKey(0))
+    # Give the target critic and the actor weights of their own so that the next action matters.
+    state = state._replace(target_critic_params=mode_learner.init(jax.random.PRNGKey(5)).critic_params,
+                           actor_params=mode_learner.init(jax.random.PRNGKey(6)).actor_params)
+    batch = make_batch()
+    _, metrics = mode_learner.update(state, batch, jax.random.PRNGKey(1))
+
+    def loss_at(next_actions):
+        q_logits = mode_learner.critic.apply(state.critic_params, batch["obs"], batch["actions"][:, None])[:, 0]
+        next_logits = mode_learner.critic.apply(state.target_critic_params, batch["next_obs"], next_actions)
+        return float(jnp.mean(categorical_td_loss(mode_learner.atoms, q_logits, batch["returns"],
+                                                  batch["bootstrap_discount"], jax.nn.softmax(next_logits[:, 0]))))
+
+    next_policy = mode_learner.actor.apply(state.actor_params, batch["next_obs"])
+    mode_action = distributions.mode(next_policy, xp=jnp)[:, None]
+    assert float(metrics["critic_loss"]) == pytest.approx(loss_at(mode_action), rel=1e-5)
+    assert float(metrics["critic_loss"]) != pytest.approx(loss_at(-mode_action), rel=1e-5)
+    with pytest.raises(ValueError, match="next_action must be one of"):
+        CriticConfig(next_action="greedy")

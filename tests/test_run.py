@@ -266,3 +266,11 @@ def test_the_readme_python_example_runs(tmp_path, monkeypatch):
     exec(compile(code, "README.md", "exec"), {})
     result = json.loads((tmp_path / "runs" / "api-example" / "result.json").read_text())
     assert result["episodes_used"] == 4
+
+
+def test_the_td_next_action_option_reaches_the_learner_and_round_trips(tmp_path):
+    config = tiny(tmp_path, method="r-crr", td_next_action="mode")
+    assert RunConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    assert Run(config, tmp_path / "run", show_progress=False)._learner().config.critic.next_action == "mode"
+    with pytest.raises(ConfigError, match="td_next_action"):
+        tiny(tmp_path, td_next_action="greedy")

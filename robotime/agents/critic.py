@@ -17,6 +17,11 @@ E_{a' ~ pi}[Z'(s', a')], i.e. the return distribution of the current policy, wit
 less variance than a single sample. The projection is linear in the probabilities,
 so projecting the mixture equals mixing the projections.
 
+With ``next_action="mode"`` the target bootstraps with the policy's mode a' = mode pi(. | s_{t+m})
+instead: the critic then values the deterministic policy that is evaluated and deployed,
+not the sampled one the student acts with online (a sampled policy that hesitates moves
+on by chance, so to its critic waiting costs little).
+
 Target network: Polyak averaging ``target <- (1 - tau) target + tau online`` each step,
 or a periodic copy every ``period`` steps (``CriticConfig.target_update``).
 """
@@ -32,17 +37,21 @@ import optax
 import rlax
 
 Array = jax.Array
+NEXT_ACTIONS = ("sampled", "mode")
 
 
 @dataclass(frozen=True)
 class CriticConfig:
     """Critic learning: next-action samples M and the target-network update rule.
 
+    ``next_action``: "sampled" (the paper's: M actions drawn from pi at s_{t+m}) or "mode"
+    (the deterministic policy's action there; M is then unused).
     Defaults: M = 4; Polyak averaging with tau = 0.005 (a ~200-step time constant);
     ``period`` applies when ``target_update == "periodic"``.
     """
 
     num_next_action_samples: int = 4
+    next_action: Literal["sampled", "mode"] = "sampled"
     target_update: Literal["polyak", "periodic"] = "polyak"
     tau: float = 0.005
     period: int = 100
@@ -50,6 +59,8 @@ class CriticConfig:
     def __post_init__(self) -> None:
         if self.num_next_action_samples < 1:
             raise ValueError(f"num_next_action_samples must be >= 1; got {self.num_next_action_samples}")
+        if self.next_action not in NEXT_ACTIONS:
+            raise ValueError(f"next_action must be one of {NEXT_ACTIONS}; got {self.next_action!r}")
         if self.target_update not in ("polyak", "periodic"):
             raise ValueError(f"target_update must be 'polyak' or 'periodic'; got {self.target_update!r}")
         if self.target_update == "polyak" and not 0.0 < self.tau <= 1.0:

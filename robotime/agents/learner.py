@@ -6,7 +6,8 @@ jit-compiled ``update(state, batch, rng) -> (state, metrics)`` that, in one pass
 1. evaluates the policy at the batch states,
 2. (methods with a critic) encodes the states once with the critic, takes the n-step
    categorical TD loss of the batch actions against the target critic at
-   ``next_obs`` with next actions sampled from the current policy (critic.py),
+   ``next_obs`` with next actions sampled from the current policy, or its mode
+   (``CriticConfig.next_action``; critic.py),
 3. draws the method's prior actions (methods.py), evaluates the critic head on them
    (and, for "advantage" weights, on N current-policy samples for the baseline) with
    the state encoding reused, turns Q-values into weights (objective.py),
@@ -238,7 +239,10 @@ class Learner:
                 features = self.critic.apply(critic_params, batch["obs"], method=Critic.encode)
                 q_logits = self.critic.apply(critic_params, features, batch["actions"][:, None], method=Critic.head)
                 next_policy = self.actor.apply(sg(actor_params), batch["next_obs"])
-                next_actions = sample_actions(next_policy, next_key, cfg.critic.num_next_action_samples)
+                if cfg.critic.next_action == "mode":
+                    next_actions = distributions.mode(next_policy, xp=jnp)[:, None]
+                else:
+                    next_actions = sample_actions(next_policy, next_key, cfg.critic.num_next_action_samples)
                 next_logits = self.critic.apply(state.target_critic_params, batch["next_obs"], next_actions)
                 critic_loss = jnp.mean(
                     critic_lib.categorical_td_loss(
@@ -251,7 +255,10 @@ class Learner:
                 )
                 scored = prior_actions
                 if method.weight == "advantage":
-                    scored = jnp.concatenate([prior_actions, sample_actions(sg(policy), baseline_key, n)], axis=1)
+                    # The baseline is the value of the policy the critic evaluates: E_pi Q, or Q at the mode.
+                    baseline = (distributions.mode(sg(policy), xp=jnp)[:, None] if cfg.critic.next_action == "mode"
+                                else sample_actions(sg(policy), baseline_key, n))
+                    scored = jnp.concatenate([prior_actions, baseline], axis=1)
                 q = expected_q(self.critic.apply(sg(critic_params), sg(features), scored, method=Critic.head), self.atoms)
                 k = prior_actions.shape[1]
                 metrics |= {"critic_loss": critic_loss, "q_mean": jnp.mean(expected_q(q_logits, self.atoms))}

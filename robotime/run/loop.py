@@ -136,7 +136,7 @@ class Run:
         c = self.config
         schedule_steps = awac_schedule_steps(c.offline_updates) if self.method.schedule else 1_100_000
         cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden, critic_head_sizes=c.critic_head),
-                            critic=CriticConfig(),
+                            critic=CriticConfig(next_action=c.td_next_action),
                             mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_mean=c.mpo_epsilon_mean,
                                           epsilon_gripper=c.mpo_epsilon_gripper, epsilon_std=c.mpo_epsilon_std,
                                           init_alpha_std=c.mpo_init_alpha_std),
