@@ -228,6 +228,17 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _audit(args: argparse.Namespace) -> int:
+    from robotime.study.audit import audit_run, audit_table, write_audit
+
+    audit = audit_run(args.run, states=args.states, candidates=args.candidates, rollouts=args.rollouts,
+                      seed=args.seed, show_progress=not args.quiet)
+    out = write_audit(audit, args.out or Path(args.run) / "audit")
+    print(audit_table(audit))
+    print(f"wrote {out / 'audit.json'}, {out / 'audit.txt'} and {out / 'audit.png'}")
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from robotime.study.demo import run_demo
 
@@ -267,6 +278,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="regenerate a study's table and figure from its stored results")
     p.add_argument("directory", help="study directory")
     p.set_defaults(func=_report)
+
+    p = sub.add_parser("audit", help="compare a run's critic with Monte-Carlo rollouts of candidate actions")
+    p.add_argument("run", help="run directory of a method with a critic")
+    p.add_argument("--states", type=int, default=40, help="states taken from the run's stored episodes")
+    p.add_argument("--candidates", type=int, default=8, help="actions per state, from the method's prior")
+    p.add_argument("--rollouts", type=int, default=4, help="rollouts per candidate")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="output directory (default: RUN/audit)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_audit)
 
     p = sub.add_parser("teacher-eval", help="success rate of a teacher per triplet, with 95 %% CIs")
     _add_task_args(p, triplet_all=True)
