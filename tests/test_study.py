@@ -136,3 +136,10 @@ def test_a_killed_study_leaves_no_run_writing(tmp_path):
     assert count >= 2
     time.sleep(3.0)
     assert len(list(online.glob("episode_*.npz"))) == count  # nobody is collecting any more
+
+
+def test_without_an_offline_fraction_each_method_gets_its_own(tmp_path):
+    points = make_grid({"task": "ministack"}, ["bc", "r-crr", "dagger"], "budget", [10], [0], tmp_path)
+    assert [p.config.offline_fraction for p in points] == [1.0, 0.5, 0.0]
+    given = make_grid({"offline_fraction": 0.3}, ["r-crr"], "budget", [10], [0], tmp_path / "given")
+    assert given[0].config.offline_fraction == 0.3

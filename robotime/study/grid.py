@@ -27,6 +27,10 @@ SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "et
              "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std", "warmup_updates",
              "offline_updates", "student_previous_action", "td_next_action")
 STUDY_FILE = "study.json"
+# A method's share of teacher episodes when a study leaves --offline-fraction unset: all
+# of the budget for the offline methods, none for the online ones, half for the mixed
+# ones (the paper's figure 3).
+OFFLINE_FRACTION_OF_DATA = {"D": 1.0, "B": 0.0, "D+B": 0.5, "scheduled": 0.5}
 
 
 @dataclass(frozen=True)
@@ -44,7 +48,8 @@ def _point_dir(out: Path, method: str, param: str, value: Any, seed: int) -> Pat
 def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: Sequence[Any],
               seeds: Sequence[int], out: str | Path) -> list[GridPoint]:
     """Every (method, value, seed) point as a validated RunConfig; ``base`` holds the
-    settings shared by all points. Writes ``study.json`` describing the study: a grid run
+    settings shared by all points; without an ``offline_fraction`` there each method gets
+    its own (``OFFLINE_FRACTION_OF_DATA``). Writes ``study.json`` describing the study: a grid run
     into a directory that already holds a study with the same swept setting and base
     adds its methods, values and seeds to it (more seeds for some points, say)."""
     if param not in SWEEPABLE:
@@ -54,7 +59,16 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
     if not methods or not values or not seeds:
         raise ConfigError("a study needs at least one method, one value and one seed")
     out = Path(out)
-    points = [GridPoint(RunConfig(**base, method=m, seed=s, **{param: v}), _point_dir(out, m, param, v, s))
+
+    def fraction(method: str) -> dict[str, float]:
+        from robotime.agents.methods import get_method
+
+        if "offline_fraction" in base or param == "offline_fraction":
+            return {}
+        return {"offline_fraction": OFFLINE_FRACTION_OF_DATA[get_method(method).data]}
+
+    points = [GridPoint(RunConfig(**base, **fraction(m), method=m, seed=s, **{param: v}),
+                        _point_dir(out, m, param, v, s))
               for m in methods for v in values for s in seeds]
     out.mkdir(parents=True, exist_ok=True)
     study = json.loads(json.dumps({"param": param, "values": list(values), "methods": list(methods),
