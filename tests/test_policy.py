@@ -1,6 +1,7 @@
 """A trained policy as a file and a teacher: round trip, mismatch errors, runs taught by one."""
 
 import json
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -11,7 +12,8 @@ from robotime.config import ConfigError, RunConfig
 from robotime.policy import POLICY_VERSION, PolicyError, load_policy
 from robotime.run.loop import dataset_name, load_trained, train
 from robotime.tasks.ministack.env import MiniStackEnv
-from robotime.teachers.registry import teacher_version
+from robotime.teachers.base import batch_obs
+from robotime.teachers.registry import GENERALIST_FILE, make_teacher, teacher_version
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1)
@@ -91,3 +93,16 @@ def test_a_policy_file_teaches_a_run_and_keys_its_caches_by_its_weights(trained_
     with pytest.raises(ConfigError, match="unknown teacher"):
         RunConfig(teacher=str(tmp_path / "absent.policy"))
 
+
+def test_the_shipped_generalist_is_a_policy_that_acts_on_every_test_triplet():
+    from robotime.run.evaluate import evaluate
+
+    assert GENERALIST_FILE.stat().st_size < 4e6
+    teacher = make_teacher("ministack", "generalist", "1")
+    recorded = json.loads((Path(__file__).parents[1] / "benchmarks/results/generalist/teacher.json").read_text())
+    assert teacher.digest == recorded["digest"]  # the file make_generalist.py wrote and measured
+    assert teacher.source["triplet"] == "train" and teacher.source["teacher"] == "mastery"
+    for triplet in "12345":
+        env = MiniStackEnv(triplet=triplet)
+        result = evaluate(env, lambda o: teacher(batch_obs(o)).mode()[0], 1, show_progress=False)
+        assert result.episodes == 1
