@@ -11,6 +11,7 @@ actions on every test triplet, beside the paper's generalization row.
         --export robotime/teachers/ministack_generalist.policy
 
 The run directory (``<out>/run``) is kept outside git; ``<out>/recipe.json``,
+``run_result.json`` (its success on the train shapes beside the mastery teacher's),
 ``teacher.json`` and ``table.txt`` are the record. Running it again resumes the run
 and reuses its evaluations.
 """
@@ -75,7 +76,8 @@ def main() -> None:
     config = recipe(args)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "recipe.json").write_text(json.dumps(config.to_dict(), indent=2))
-    train(config, args.out / "run")
+    result = train(config, args.out / "run")
+    (args.out / "run_result.json").write_text(json.dumps(result, indent=2))  # the run itself stays out of git
     policy = load_policy(args.out / "run")
     path = policy.save(args.export or args.out / "generalist.policy")
     print(f"wrote {path} (digest {policy.digest})")
