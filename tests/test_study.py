@@ -32,6 +32,9 @@ def test_a_beta_study_runs_every_point_once_and_reports_from_disk(tmp_path, caps
     assert main(["report", str(out)]) == 0
     table = (out / "table.txt").read_text()
     assert "beta=0.0" in table and "beta=1.0" in table and "r-crr" in table and "(seed 0)" in table
+    sampled = table.split("with sampled actions")[1].splitlines()[1].split()
+    expected = [json.loads(p.with_name("result.json").read_text())["final_sampled_success"] for p in configs]
+    assert sampled == ["r-crr"] + [f"{100 * x:.1f}%" for x in expected]
     assert (out / "success_vs_beta.png").stat().st_size > 0
     study, results = load_study(out)
     assert sorted(r["value"] for r in results) == [0.0, 1.0]

@@ -193,7 +193,8 @@ def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, 
 
 def sweep_table(study: dict, results: list[dict]) -> str:
     """Rows: methods; columns: the swept values; cells: mean ± sd of the mode policy's
-    success over the finished seeds (with the seed count), then the teacher."""
+    success over the finished seeds (with the seed count); then the mean success of the
+    same students with sampled actions, and the teacher."""
     param, values = study["param"], study["values"]
     summary = summarise(results, lambda r: (r["method"], r["value"]))
     widths = [max(18, len(f"{param}={v}") + 2) for v in values]
@@ -207,6 +208,14 @@ def sweep_table(study: dict, results: list[dict]) -> str:
                                           f" ({len(s['seeds'])})")
             cells.append(cell.rjust(w))
         rows.append(f"{method:14s}" + "".join(cells))
+    sampled_rows = []
+    for method in study["methods"]:
+        cells = [summary.get((method, v), {}).get("sampled_mean") for v in values]
+        if any(c is not None for c in cells):
+            sampled_rows.append(f"{method:14s}" + "".join(("-" if c is None else f"{100 * c:7.1f}%").rjust(w)
+                                                          for c, w in zip(cells, widths)))
+    if sampled_rows:
+        rows += ["the same students acting with sampled actions (mean over the seeds):"] + sampled_rows
     if results:
         per_seed = ", ".join(f"{100 * t:.1f}% (seed {seed})" for seed, t in teacher_by_seed(results).items())
         rows.append(f"{'teacher':14s}  {per_seed}, on each seed's evaluation episodes")
