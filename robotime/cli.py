@@ -258,7 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
-    p = sub.add_parser("demo", help="teacher, BC, CRR and R-CRR on ministack triplet 2: a table and a plot")
+    p = sub.add_parser("demo", help="teacher, BC, CRR and R-CRR on ministack triplet 1 with the generalist teacher: "
+                                           "a table and a plot")
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--budget", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
