@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -98,6 +99,7 @@ def _render(args: argparse.Namespace) -> int:
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=100)
+    env.close()  # a renderer left to the interpreter's exit outlives its EGL context
     print(f"wrote {args.out} ({', '.join(cams)})")
     return 0
 
@@ -330,7 +332,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _headless_gl() -> None:
+    """MuJoCo renders with EGL where there is no display; a MUJOCO_GL the user set wins."""
+    if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ["MUJOCO_GL"] = "egl"
+
+
 def main(argv: list[str] | None = None) -> int:
+    _headless_gl()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -87,3 +87,16 @@ def test_render_saves_both_cameras(tmp_path):
     out = tmp_path / "frames.png"
     assert main(["render", "--triplet", "1", "--size", "64", "--out", str(out)]) == 0
     assert out.stat().st_size > 5_000
+
+
+def test_render_works_headless_without_mujoco_gl_and_exits_cleanly(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY")}
+    out = tmp_path / "frames.png"
+    done = subprocess.run([sys.executable, "-m", "robotime.cli", "render", "--size", "32", "--out", str(out)],
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert out.stat().st_size > 0 and "Exception ignored" not in done.stderr
