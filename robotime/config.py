@@ -13,6 +13,9 @@ STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
 TD_NEXT_ACTION = ("sampled", "mode")
 
 
+_KIND_WORDS = {int: "an integer", float: "a number", str: "a string", tuple: "a sequence of layer sizes"}
+
+
 class ConfigError(ValueError):
     """A run configuration that cannot work; the message names the field and the fix."""
 
@@ -110,6 +113,18 @@ class RunConfig:
             return ConfigError(f"RunConfig.{name}={getattr(self, name)!r}: {why}")
 
         object.__setattr__(self, "triplet", str(self.triplet))
+        for f in dataclasses.fields(self):  # e.g. budget="4" from a hand-written dict: say so, not '<' errors
+            value = getattr(self, f.name)
+            kind = float if f.name == "beta" else type(f.default)
+            if value is None and f.name == "beta":
+                continue
+            if kind in (int, float):
+                fits = isinstance(value, (int, float)) and not isinstance(value, bool) and (
+                    kind is float or float(value).is_integer())
+            else:
+                fits = isinstance(value, str) == (kind is str)
+            if not fits:
+                raise bad(f.name, f"must be {_KIND_WORDS[kind]}, not {type(value).__name__}")
         for name in ("hidden", "critic_head"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
             if not getattr(self, name) or min(getattr(self, name)) < 1:
@@ -162,6 +177,10 @@ class RunConfig:
             raise bad("offline_fraction", f"{self.method} learns from student episodes only: use an offline fraction of 0")
         if method.data in ("D", "scheduled") and self.n_offline == 0:
             raise bad("offline_fraction", f"{self.method} needs teacher episodes: use a fraction above 0")
+        if method.data == "D+B" and self.n_offline == 0:
+            raise bad("offline_fraction", f"{self.method} learns from teacher and student episodes, but a budget of "
+                                          f"{self.budget} at fraction {self.offline_fraction} leaves 0 teacher "
+                                          "episodes: raise the budget or the fraction")
         if method.data != "D" and self.n_online == 0:
             raise bad("offline_fraction", f"{self.method} needs student episodes: use a fraction below 1")
         if self.warmup_updates < 0:

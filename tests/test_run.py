@@ -49,6 +49,10 @@ def tiny(tmp_path, **kw) -> RunConfig:
     (dict(method="awac", warmup_updates=10), "warmup_updates"),
     (dict(method="dagger", offline_fraction=0.0, warmup_updates=10), "warmup_updates"),
     (dict(student_previous_action="arm"), "student_previous_action"),
+    (dict(method="r-crr", budget=1, offline_fraction=0.5), "leaves 0 teacher episodes"),
+    (dict(budget="4"), "budget='4': must be an integer, not str"),
+    (dict(hidden="256,256"), "hidden='256,256': must be a sequence of layer sizes"),
+    (dict(eta="1"), "eta='1': must be a number"),
 ])
 def test_bad_configs_name_the_field(kwargs, field):
     with pytest.raises(ConfigError, match=field):
