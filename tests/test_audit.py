@@ -6,23 +6,16 @@ import numpy as np
 import pytest
 
 from robotime.cli import main
-from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
-from robotime.run.loop import train
 from robotime.study.audit import restore
 from robotime.tasks.ministack.env import MiniStackEnv
-
-TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=1, eval_episodes_during=1,
-            offline_eval_every=5, checkpoint_every=1)
+from tiny_runs import tiny_run
 
 
 @pytest.fixture(scope="module")
 def rcrr_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("audit") / "r-crr"
-    config = RunConfig(**TINY, method="r-crr", budget=2, offline_fraction=0.5, updates_per_step=0.02,
-                       dataset_cache=str(out.parent / "datasets"))
-    train(config, out, show_progress=False)
-    return out
+    return tiny_run(tmp_path_factory.mktemp("audit") / "r-crr", method="r-crr", budget=2, offline_fraction=0.5,
+                    updates_per_step=0.02)
 
 
 def test_replaying_a_stored_episode_restores_its_exact_state(rcrr_run):
@@ -51,8 +44,6 @@ def test_the_audit_writes_q_and_monte_carlo_returns_per_state(rcrr_run, tmp_path
 
 
 def test_a_run_without_a_critic_is_refused(tmp_path, capsys):
-    out = tmp_path / "bc"
-    train(RunConfig(**TINY, method="bc", budget=1, offline_fraction=1.0, offline_updates=2,
-                    dataset_cache=str(tmp_path / "datasets")), out, show_progress=False)
+    out = tiny_run(tmp_path / "bc", method="bc", budget=1, offline_fraction=1.0, offline_updates=2)
     assert main(["audit", str(out), "--quiet"]) == 2
     assert "has no critic to audit" in capsys.readouterr().err

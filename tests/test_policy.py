@@ -14,19 +14,14 @@ from robotime.run.loop import dataset_name, load_trained, train
 from robotime.tasks.ministack.env import MiniStackEnv
 from robotime.teachers.base import batch_obs
 from robotime.teachers.registry import GENERALIST_FILE, make_teacher, teacher_version
-
-TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
-            offline_eval_every=5, checkpoint_every=1)
+from tiny_runs import TINY, tiny_run
 
 
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory):
     """A tiny BC run that sees its last gripper command (so that path is covered too)."""
-    out = tmp_path_factory.mktemp("runs") / "bc"
-    config = RunConfig(**TINY, method="bc", budget=2, offline_fraction=1.0, offline_updates=10,
-                       student_previous_action="gripper", dataset_cache=str(out.parent / "datasets"))
-    train(config, out, show_progress=False)
-    return out
+    return tiny_run(tmp_path_factory.mktemp("runs") / "bc", method="bc", budget=2, offline_fraction=1.0,
+                    offline_updates=10, student_previous_action="gripper")
 
 
 def _observations(n: int, triplet: str = "4") -> dict[str, np.ndarray]:
