@@ -263,11 +263,12 @@ def test_a_killed_run_resumes_with_the_budget_accounted_exactly(tmp_path):
     assert result["gradient_steps"] == updates_due(800, 0.05)
 
 
-def test_the_readme_python_example_runs(tmp_path, monkeypatch):
+def test_the_readme_python_examples_run(tmp_path, monkeypatch):
     readme = (Path(__file__).parents[1] / "README.md").read_text()
-    code = re.search(r"```python\n(.*?)```", readme, re.S).group(1)
+    blocks = re.findall(r"```python\n(.*?)```", readme, re.S)
     monkeypatch.chdir(tmp_path)
-    exec(compile(code, "README.md", "exec"), {})
+    for code in blocks:  # in order: the training example, then what uses its run
+        exec(compile(code, "README.md", "exec"), {})
     result = json.loads((tmp_path / "runs" / "api-example" / "result.json").read_text())
     assert result["episodes_used"] == 4
 
