@@ -51,12 +51,12 @@ class Policy:
         self.spec, self.network, self.normalizer = spec, network, normalizer
         self.previous_action, self.source = previous_action, dict(source or {})
         self.actor = Actor(spec, network)
-        template = self.actor.init(jax.random.PRNGKey(0), dummy_obs(spec))
+        template = jax.eval_shape(self.actor.init, jax.random.PRNGKey(0), dummy_obs(spec))  # shapes only
         try:
-            self.params = flax.serialization.from_state_dict(template, params)
+            self.params = jax.tree.map(np.asarray, flax.serialization.from_state_dict(template, params))
         except (ValueError, KeyError) as err:
             raise PolicyError(f"the policy's weights do not fit its network ({err})") from err
-        fits = jax.tree.map(lambda t, x: np.shape(t) == np.shape(x), template, self.params)
+        fits = jax.tree.map(lambda t, x: tuple(t.shape) == np.shape(x), template, self.params)
         if not all(jax.tree.leaves(fits)):
             raise PolicyError("the policy's weight shapes differ from its network's sizes")
         self._apply = jax.jit(self.actor.apply)
