@@ -66,7 +66,6 @@ def _teacher_eval(args: argparse.Namespace) -> int:
     from functools import partial
 
     from robotime.tasks.registry import test_triplets
-
     from robotime.teachers.registry import teacher_version
 
     triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)

@@ -10,9 +10,6 @@ from typing import Any
 
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
-TD_NEXT_ACTION = ("sampled", "mode")
-
-
 _KIND_WORDS = {int: "an integer", float: "a number", str: "a string", tuple: "a sequence of layer sizes"}
 
 
@@ -105,6 +102,7 @@ class RunConfig:
     dataset_cache: str = field(default="runs/.datasets")
 
     def __post_init__(self) -> None:
+        from robotime.agents.critic import NEXT_ACTIONS
         from robotime.agents.methods import METHODS
         from robotime.tasks.registry import TASKS, triplet_names
         from robotime.teachers.registry import check_teacher_name
@@ -143,8 +141,8 @@ class RunConfig:
             raise bad("obs_mode", "the student observes 'state' or 'vision' (cameras + proprioception)")
         if self.student_previous_action not in STUDENT_PREVIOUS_ACTION:
             raise bad("student_previous_action", f"choose one of {STUDENT_PREVIOUS_ACTION}")
-        if self.td_next_action not in TD_NEXT_ACTION:
-            raise bad("td_next_action", f"choose one of {TD_NEXT_ACTION}")
+        if self.td_next_action not in NEXT_ACTIONS:
+            raise bad("td_next_action", f"choose one of {NEXT_ACTIONS}")
         if self.budget < 1:
             raise bad("budget", "the budget is a number of episodes, at least 1")
         if not 0.0 <= self.offline_fraction <= 1.0:
