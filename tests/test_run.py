@@ -279,3 +279,27 @@ def test_the_td_next_action_option_reaches_the_learner_and_round_trips(tmp_path)
     assert Run(config, tmp_path / "run", show_progress=False)._learner().config.critic.next_action == "mode"
     with pytest.raises(ConfigError, match="td_next_action"):
         tiny(tmp_path, td_next_action="greedy")
+
+
+def test_an_environment_without_a_time_limit_is_refused_before_anything_is_collected(tmp_path):
+    from robotime.tasks.ministack.env import MiniStackEnv
+    from robotime.teachers.scripted import ScriptedTeacher
+
+    class Endless(MiniStackEnv):
+        """Built directly, with no time limit robotime can read: its episodes never end."""
+
+        def __init__(self):
+            super().__init__(triplet="1")
+            self.episode_steps = None
+
+        def step(self, action):
+            self.episode_steps = 1 << 30  # MiniStackEnv truncates at episode_steps
+            try:
+                return super().step(action)
+            finally:
+                self.episode_steps = None
+
+    with pytest.raises(ConfigError, match="cannot tell how long episodes"):
+        train(tiny(tmp_path, method="r-crr", budget=2), tmp_path / "run", env=Endless(),
+              teacher=ScriptedTeacher("mastery"), show_progress=False)
+    assert not list((tmp_path / "run").glob("offline/episode_*"))

@@ -220,6 +220,7 @@ class Run:
         start = time.time()
         obs0, _ = self.env.reset(seed=c.seed)
         check_teacher(self.teacher, self.env, obs0)
+        limit = episode_limit(self.env)  # before any collection: an episode without an end never finishes
         version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
         spec = dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version)
         offline_eps = []
@@ -235,7 +236,7 @@ class Run:
         if len(online_eps) > c.n_online:
             raise ConfigError(f"{self.out / 'online'} holds {len(online_eps)} student episodes, more than the "
                               f"budget's {c.n_online}; it belongs to another run")
-        steps_per_episode = max([len(ep["actions"]) for ep in offline_eps] or [episode_limit(self.env)])
+        steps_per_episode = max([len(ep["actions"]) for ep in offline_eps] or [limit])
         online = Replay(max(2, c.n_online * (steps_per_episode + 1)), offline=False)
         for ep in online_eps:
             online.add_episode(ep)
