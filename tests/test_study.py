@@ -2,11 +2,12 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from robotime.cli import main
 from robotime.config import ConfigError
-from robotime.study.grid import load_study, make_grid, summarise, sweep_table
+from robotime.study.grid import gaps_to_best, load_study, make_grid, summarise, sweep_table
 
 TINY_ARGS = ["--task", "ministack", "--triplet", "2", "--budget", "2", "--offline-fraction", "0.5",
              "--hidden", "16,16", "--batch-size", "8", "--num-samples", "2", "--eval-episodes", "1",
@@ -146,3 +147,19 @@ def test_without_an_offline_fraction_each_method_gets_its_own(tmp_path):
     assert [p.config.offline_fraction for p in points] == [1.0, 0.5, 0.0]
     given = make_grid({"offline_fraction": 0.3}, ["r-crr"], "budget", [10], [0], tmp_path / "given")
     assert given[0].config.offline_fraction == 0.3
+
+
+def test_gaps_to_the_best_method_are_paired_over_the_seeds_both_finished():
+    def result(method, seed, success):
+        return {"method": method, "value": 300, "seed": seed, "final_success": success, "teacher_success": 0.1,
+                "offline_fraction": 0.5, "gradient_steps": 10, "wall_seconds": 1.0}
+
+    study = {"param": "budget", "values": [300], "methods": ["crr", "r-crr"], "seeds": [0, 1, 2]}
+    results = [result("crr", 0, 0.5), result("crr", 1, 0.7), result("crr", 2, 0.6),
+               result("r-crr", 0, 0.4), result("r-crr", 1, 0.4)]  # r-crr's seed 2 has not finished
+    gaps = gaps_to_best(study, results)
+    assert gaps["crr budget=300"]["gap_mean"] == 0.0 and gaps["crr budget=300"]["best"] == "crr"
+    rcrr = gaps["r-crr budget=300"]
+    assert rcrr["seeds"] == [0, 1] and rcrr["gap_mean"] == pytest.approx(-0.2)
+    assert rcrr["gap_se"] == pytest.approx(np.std([-0.1, -0.3], ddof=1) / np.sqrt(2))
+    assert "-20.0 ± 10.0" in sweep_table(study, results)

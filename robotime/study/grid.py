@@ -194,7 +194,8 @@ def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, 
 def sweep_table(study: dict, results: list[dict]) -> str:
     """Rows: methods; columns: the swept values; cells: mean ± sd of the mode policy's
     success over the finished seeds (with the seed count); then the mean success of the
-    same students with sampled actions, and the teacher."""
+    same students with sampled actions, each method's paired gap to the best method, and
+    the teacher."""
     param, values = study["param"], study["values"]
     summary = summarise(results, lambda r: (r["method"], r["value"]))
     widths = [max(18, len(f"{param}={v}") + 2) for v in values]
@@ -216,10 +217,38 @@ def sweep_table(study: dict, results: list[dict]) -> str:
                                                           for c, w in zip(cells, widths)))
     if sampled_rows:
         rows += ["the same students acting with sampled actions (mean over the seeds):"] + sampled_rows
+    gaps = gaps_to_best(study, results)
+    rows.append("mode success minus the best method's at each value, paired over seeds (± standard error):")
+    for method in study["methods"]:
+        cells = [gaps.get(f"{method} {param}={v}") for v in values]
+        rows.append(f"{method:14s}" + "".join(
+            ("-" if g is None else "best" if g["best"] == method else
+             f"{100 * g['gap_mean']:+.1f} ± {100 * g['gap_se']:.1f}").rjust(w) for g, w in zip(cells, widths)))
     if results:
         per_seed = ", ".join(f"{100 * t:.1f}% (seed {seed})" for seed, t in teacher_by_seed(results).items())
         rows.append(f"{'teacher':14s}  {per_seed}, on each seed's evaluation episodes")
     return "\n".join(rows)
+
+
+def gaps_to_best(study: dict, results: list[dict]) -> dict[str, dict]:
+    """At each swept value, every method's success minus the best method's (the highest
+    mean), paired over the seeds both finished: the mean difference and its standard
+    error (sd / sqrt(seeds)), keyed ``"<method> <param>=<value>"``."""
+    by = {(r["method"], r["value"], r["seed"]): r["final_success"] for r in results}
+    summary = summarise(results, lambda r: (r["method"], r["value"]))
+    gaps = {}
+    for v in study["values"]:
+        ranked = [m for m in study["methods"] if (m, v) in summary]
+        if not ranked:
+            continue
+        best = max(ranked, key=lambda m: summary[(m, v)]["success_mean"])
+        for m in ranked:
+            seeds = [s for s in study["seeds"] if (m, v, s) in by and (best, v, s) in by]
+            diff = [by[(m, v, s)] - by[(best, v, s)] for s in seeds]
+            mean, sd = mean_and_spread(diff)
+            gaps[f"{m} {study['param']}={v}"] = {"best": best, "seeds": seeds, "gap_mean": mean,
+                                                 "gap_se": sd / len(diff) ** 0.5}
+    return gaps
 
 
 def teacher_by_seed(results: Iterable[dict]) -> dict[int, float]:
@@ -271,6 +300,7 @@ def write_report(out: str | Path) -> str:
     table = sweep_table(study, results)
     (out / "table.txt").write_text(table + "\n")
     summary = summarise(results, lambda r: f"{r['method']} {study['param']}={r['value']}")
-    (out / "summary.json").write_text(json.dumps({"study": study, "summary": summary}, indent=2))
+    (out / "summary.json").write_text(json.dumps({"study": study, "summary": summary,
+                                                  "gap_to_best": gaps_to_best(study, results)}, indent=2))
     plot_sweep(study, results, out / f"success_vs_{study['param']}.png")
     return table
