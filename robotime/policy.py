@@ -107,10 +107,8 @@ class Policy:
     def act(self, obs: Mapping[str, Any], deterministic: bool = True,
             rng: np.random.Generator | None = None) -> np.ndarray:
         """The action for one observation (or a batch): the mode, or a sample with ``deterministic=False``."""
-        inputs, single = self._inputs(obs)
-        dist = ActionDistribution.from_params(jax.device_get(self._apply(self.params, inputs)))
-        action = dist.mode() if deterministic else dist.sample(rng or np.random.default_rng())
-        return action[0] if single else action
+        dist = self.distribution(obs)
+        return dist.mode() if deterministic else dist.sample(rng or np.random.default_rng())
 
     # -- the file --------------------------------------------------------------------
     def _behaviour(self) -> dict[str, Any]:

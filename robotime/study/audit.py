@@ -97,7 +97,8 @@ def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollou
             actions = np.asarray(actions)[0]
             mc = np.array([[_rollout_return(run, learner, state, int(meta["seed"]), ep["actions"][:t], a, gamma,
                                             mode, jax.random.fold_in(roll_key, k * rollouts + m))
-                            for m in range(rollouts)] for k, a in enumerate(actions)]).mean(axis=1)
+                            for m in range(1 if mode else rollouts)]  # a mode student repeats itself
+                           for k, a in enumerate(actions)]).mean(axis=1)
             rho = spearmanr(q, mc).statistic if np.ptp(mc) > 0 and np.ptp(q) > 0 else float("nan")
             records.append({"source": store.spec.get("policy"), "slot": slot, "t": t, "q": q.tolist(),
                             "mc_return": mc.tolist(), "spearman": float(rho),
