@@ -197,6 +197,22 @@ def test_offline_methods_share_the_cached_dataset(tmp_path):
     assert len(stores) == 1 and len(EpisodeStore(stores[0])) == 2
 
 
+def test_budgets_share_one_growing_store_and_a_store_named_by_its_size_is_taken_over(tmp_path):
+    from robotime.run.loop import dataset_dir
+
+    small = tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2)
+    store_dir = dataset_dir(small)
+    legacy = store_dir.with_name(store_dir.name.replace(f"-s{small.seed}", f"-n2-s{small.seed}"))
+    train(small, tmp_path / "two", show_progress=False)
+    store_dir.rename(legacy)  # as the cache was named before stores grew
+    seeds = [m["seed"] for _, m in EpisodeStore(legacy).episodes()]
+    train(dataclasses.replace(small, budget=3), tmp_path / "three", show_progress=False)
+    assert not legacy.exists() and [m["seed"] for _, m in EpisodeStore(store_dir).episodes()][:2] == seeds
+    assert len(EpisodeStore(store_dir)) == 3  # the two episodes kept, one more collected
+    again = train(small, tmp_path / "two-again", show_progress=False)  # the first two of three
+    assert again["offline_episodes"] == 2 and len(EpisodeStore(store_dir)) == 3
+
+
 def test_a_changed_teacher_never_reuses_the_cached_dataset(tmp_path, monkeypatch):
     from robotime.teachers.scripted import ScriptedTeacher
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,7 +131,7 @@ class Run:
     def _dataset_dir(self) -> Path:
         if self.custom_env or self.custom_teacher:
             return self.out / "offline"
-        return Path(self.config.dataset_cache) / dataset_name(self.config)
+        return dataset_dir(self.config)
 
     def _learner(self) -> Learner:
         c = self.config
@@ -393,10 +394,28 @@ def episode_limit(env: gym.Env) -> int:
 
 def dataset_name(c: RunConfig) -> str:
     """The cache key of a run's teacher dataset: every run with the same task, triplet,
-    teacher (and its version), observations, size and seed trains on the same episodes
-    (as in the paper)."""
+    teacher (and its version), observations and seed trains on the first ``n_offline``
+    episodes of one store, so a larger budget extends a smaller one's episodes (episode
+    ``i`` of a seed is the same whoever collects it)."""
     return (f"{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}-"
-            f"{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-n{c.n_offline}-s{c.seed}")
+            f"{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-s{c.seed}")
+
+
+def dataset_dir(c: RunConfig) -> Path:
+    """The store of a run's teacher episodes in its cache. A store named by its size
+    (``...-n<episodes>-s<seed>``, as caches were before stores grew) is taken over, the
+    largest one, so that no episode it holds is collected again."""
+    cache = Path(c.dataset_cache)
+    store = cache / dataset_name(c)
+    if store.exists() or not cache.is_dir():
+        return store
+    sized = re.compile(re.escape(store.name[: -len(f"-s{c.seed}")]) + rf"-n(\d+)-s{c.seed}")
+    legacy = [(int(m.group(1)), d) for d in cache.iterdir() if (m := sized.fullmatch(d.name))]
+    if legacy:
+        episodes, largest = max(legacy)
+        largest.rename(store)
+        print(f"collect: {largest.name} ({episodes} episodes) is now {store.name}, which grows as budgets need")
+    return store
 
 
 def _online_seed(seed: int, slot: int) -> int:

@@ -89,15 +89,16 @@ def collect_datasets(configs: Iterable[RunConfig]) -> None:
     """Collect (or complete) each teacher dataset the configs need, once, before runs start,
     so that parallel runs never race to collect the same cache."""
     from robotime.run.collect import collect_teacher_episodes
-    from robotime.run.loop import dataset_name
+    from robotime.run.loop import dataset_dir
 
-    seen: set[Path] = set()
+    largest: dict[Path, RunConfig] = {}  # the runs of one store train on prefixes of its episodes
     for c in configs:
-        store_dir = Path(c.dataset_cache) / dataset_name(c)
-        if c.n_offline and store_dir not in seen:
-            seen.add(store_dir)
-            collect_teacher_episodes(c.task, c.triplet, c.teacher, c.n_offline, store_dir, seed=c.seed,
-                                     obs_mode=c.obs_mode, image_size=c.image_size)
+        store_dir = dataset_dir(c)
+        if c.n_offline and c.n_offline > (largest[store_dir].n_offline if store_dir in largest else 0):
+            largest[store_dir] = c
+    for store_dir, c in largest.items():
+        collect_teacher_episodes(c.task, c.triplet, c.teacher, c.n_offline, store_dir, seed=c.seed,
+                                 obs_mode=c.obs_mode, image_size=c.image_size)
 
 
 def _exit_with_parent(parent: int) -> None:
