@@ -22,9 +22,11 @@ def _add_task_args(p: argparse.ArgumentParser, triplet_all: bool = False) -> Non
     p.add_argument("--seed", type=int, default=0)
 
 
-def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | None = None):
-    """A state environment and the teacher's mode action on it (picklable by name), or,
-    with ``sampled_seed``, actions sampled from its distribution by a generator of that seed."""
+def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | None = None, gripper: str = "argmax"):
+    """A state environment and the teacher's deterministic controller on it (mode arm,
+    the gripper by the ``robotime.gripper`` rule; picklable by name), or, with
+    ``sampled_seed``, actions sampled from its distribution by a generator of that seed."""
+    from robotime.gripper import DeterministicController
     from robotime.tasks.registry import make_env
     from robotime.teachers.base import batch_obs
     from robotime.teachers.registry import make_teacher
@@ -32,7 +34,7 @@ def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | No
     act = make_teacher(task, teacher, triplet)
     env = make_env(task, triplet, obs_mode="state")
     if sampled_seed is None:
-        return env, lambda o: act(batch_obs(o)).mode()[0]
+        return env, DeterministicController(act, gripper)
     rng = np.random.default_rng(sampled_seed)
     return env, lambda o: act(batch_obs(o)).sample(rng)[0]
 
@@ -70,12 +72,14 @@ def _teacher_eval(args: argparse.Namespace) -> int:
 
     triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
     sampled_seed = args.seed if args.sampled else None
-    per_triplet = teacher_table(partial(teacher_policy, args.task, args.teacher, sampled_seed=sampled_seed),
-                                triplets, args.episodes, args.seed, args.workers,
-                                f"{args.teacher}{', sampled' if args.sampled else ''}", not args.quiet)
+    acting = "sampled" if args.sampled else ("mode" if args.gripper == "argmax" else f"mode, {args.gripper} gripper")
+    per_triplet = teacher_table(partial(teacher_policy, args.task, args.teacher, sampled_seed=sampled_seed,
+                                        gripper=args.gripper),
+                                triplets, args.episodes, args.seed, args.workers, f"{args.teacher}, {acting}",
+                                not args.quiet)
     if args.json:
         out = {"task": args.task, "teacher": args.teacher, "teacher_version": teacher_version(args.task, args.teacher),
-               "actions": "sampled" if args.sampled else "mode", "episodes": args.episodes,
+               "actions": acting, "episodes": args.episodes,
                "per_triplet": per_triplet}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2))
@@ -240,6 +244,17 @@ def _audit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from robotime.run.loop import add_switch_evaluation
+
+    for run in args.runs:
+        r = add_switch_evaluation(run)
+        print(f"{run}: mode {100 * r['final_success']:.1f} %, switch gripper {100 * r['final_switch_success']:.1f} % "
+              f"(teacher {100 * r['teacher_success']:.1f} %, switch gripper {100 * r['teacher_switch_success']:.1f} %)",
+              flush=True)
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from robotime.study.demo import run_demo
 
@@ -248,6 +263,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from robotime.gripper import GRIPPER_RULES
     from robotime.study.grid import SWEEPABLE
 
     parser = argparse.ArgumentParser(prog="robotime", description=__doc__)
@@ -291,11 +307,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_audit)
 
+    p = sub.add_parser("evaluate", help="add the switch-gripper evaluation of student and teacher to finished "
+                                        "runs made before it existed (their result.json)")
+    p.add_argument("runs", nargs="+", help="finished run directories")
+    p.set_defaults(func=_evaluate)
+
     p = sub.add_parser("teacher-eval", help="success rate of a teacher per triplet, with 95 %% CIs")
     _add_task_args(p, triplet_all=True)
     p.add_argument("--teacher", required=True, help=TEACHER_HELP)
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--sampled", action="store_true", help="act with sampled actions instead of the mode")
+    p.add_argument("--gripper", choices=GRIPPER_RULES, default="argmax",
+                   help="the mode's gripper rule: argmax (the paper's) or switch (robotime.gripper)")
     p.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
     p.add_argument("--json", help="write the results to this JSON file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

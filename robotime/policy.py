@@ -6,6 +6,8 @@ written by ``Policy.save`` (``robotime export-policy RUN --out FILE``) and retur
 
 - ``policy.act(obs, deterministic=True)``: the raw environment observation (one, or a
   batch with a leading axis) in, the environment's action out;
+- ``policy.controller("switch")``: a deterministic policy whose gripper cannot wait for
+  ever (``robotime.gripper``; call its ``reset()`` at each episode's start);
 - ``policy.distribution(obs)``: the ``ActionDistribution`` it acts from;
 - ``policy(obs)``: the same for a batch, so a policy is a ``Teacher`` and relabels
   episodes like every other teacher.
@@ -32,6 +34,7 @@ import numpy as np
 from robotime.agents.networks import Actor, NetworkConfig, ObsField, ObsSpec, dummy_obs
 from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import ACTION_DIMS, ARM_DIMS, GRIPPER_CLASSES, ActionDistribution
+from robotime.gripper import DeterministicController
 
 POLICY_FORMAT = "robotime-policy"
 POLICY_VERSION = 1
@@ -109,6 +112,11 @@ class Policy:
         """The action for one observation (or a batch): the mode, or a sample with ``deterministic=False``."""
         dist = self.distribution(obs)
         return dist.mode() if deterministic else dist.sample(rng or np.random.default_rng())
+
+    def controller(self, gripper: str = "argmax") -> DeterministicController:
+        """The deterministic policy for one episode at a time (``reset()`` at its start):
+        the mode arm, the gripper by ``gripper`` ("argmax", or "switch": ``robotime.gripper``)."""
+        return DeterministicController(self.distribution, gripper)
 
     # -- the file --------------------------------------------------------------------
     def _behaviour(self) -> dict[str, Any]:

@@ -163,3 +163,22 @@ def test_gaps_to_the_best_method_are_paired_over_the_seeds_both_finished():
     assert rcrr["seeds"] == [0, 1] and rcrr["gap_mean"] == pytest.approx(-0.2)
     assert rcrr["gap_se"] == pytest.approx(np.std([-0.1, -0.3], ddof=1) / np.sqrt(2))
     assert "-20.0 ± 10.0" in sweep_table(study, results)
+
+
+def test_the_switch_gripper_block_ranks_the_methods_on_its_own_success():
+    def result(method, seed, success, switch):
+        return {"method": method, "value": 300, "seed": seed, "final_success": success, "teacher_success": 0.1,
+                "final_switch_success": switch, "teacher_switch_success": 0.6,
+                "offline_fraction": 0.5, "gradient_steps": 10, "wall_seconds": 1.0}
+
+    study = {"param": "budget", "values": [300], "methods": ["crr", "r-crr"], "seeds": [0, 1]}
+    results = [result("crr", 0, 0.7, 0.7), result("crr", 1, 0.7, 0.7),
+               result("r-crr", 0, 0.5, 0.9), result("r-crr", 1, 0.5, 0.8)]
+    assert gaps_to_best(study, results)["crr budget=300"]["best"] == "crr"
+    switch = gaps_to_best(study, results, "final_switch_success")
+    assert switch["r-crr budget=300"]["best"] == "r-crr" and switch["crr budget=300"]["gap_mean"] == pytest.approx(-0.15)
+    table = sweep_table(study, results)
+    block = table.split("switch gripper rule")[1]
+    assert "85.0 ±" in block and "-15.0 ± 5.0" in block and "60.0% (seed 0)" in block
+    older = [{k: v for k, v in r.items() if "switch" not in k} for r in results]  # runs made before the rule
+    assert "switch gripper rule" not in sweep_table(study, older)

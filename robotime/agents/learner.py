@@ -128,6 +128,7 @@ class Learner:
     - ``act(state.actor_params, obs, rng) -> (actions (B, 5), dist params)`` (jit):
       sampled actions and the distribution to store as the step's behaviour.
     - ``mode_action(state.actor_params, obs) -> (B, 5)`` (jit): evaluation action.
+    - ``distribution(state.actor_params, obs) -> params`` (jit): the policy's action distribution.
     - ``state_to_bytes(state)`` / ``state_from_bytes(data)``: checkpoints.
 
     Observations are batched dicts (leading axis B); images uint8.
@@ -152,6 +153,7 @@ class Learner:
         self.update = jax.jit(self._update)
         self.act = jax.jit(self._act)
         self.mode_action = jax.jit(self._mode_action)
+        self.distribution = jax.jit(self._distribution)
 
     def init(self, rng: Array) -> LearnerState:
         actor_key, critic_key = jax.random.split(rng)
@@ -186,10 +188,14 @@ class Learner:
         dist = self.actor.apply(actor_params, obs)
         return sample_actions(dist, rng, 1)[:, 0], dist
 
+    def _distribution(self, actor_params: Params, obs: Mapping[str, Array]) -> dict[str, Array]:
+        """The policy's action distribution parameters (``distributions.PARAM_KEYS``)."""
+        _check_obs(obs, self.spec, "obs")
+        return self.actor.apply(actor_params, obs)
+
     def _mode_action(self, actor_params: Params, obs: Mapping[str, Array]) -> Array:
         """The deterministic (evaluation) action ``(B, 5)``."""
-        _check_obs(obs, self.spec, "obs")
-        return distributions.mode(self.actor.apply(actor_params, obs), xp=jnp)
+        return distributions.mode(self._distribution(actor_params, obs), xp=jnp)
 
     # ---------------------------------------------------------------- learning
     def _check_batch(self, batch: Mapping[str, Any]) -> None:

@@ -45,8 +45,11 @@ def eval_seed(seed: int, episode: int) -> int:
 
 
 def episode_outcome(env: gym.Env, policy: Policy, reset_seed: int) -> tuple[bool, bool]:
-    """One episode: (success at the final step, success at any step)."""
+    """One episode: (success at the final step, success at any step). A policy with a
+    ``reset()`` (one that remembers within an episode) is reset first."""
     obs, _ = env.reset(seed=reset_seed)
+    if hasattr(policy, "reset"):
+        policy.reset()
     done, hit, info = False, False, {}
     while not done:
         obs, _, terminated, truncated, info = env.step(policy(obs))

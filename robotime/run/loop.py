@@ -43,6 +43,7 @@ from robotime.data.episodes import EpisodeStore, episode_success
 from robotime.data.normalization import ObsNormalizer
 from robotime.data.replay import MixedSampler, Replay
 from robotime.distributions import ActionDistribution
+from robotime.gripper import DeterministicController
 from robotime.progress import progress_bar
 from robotime.run.actors import rollout
 from robotime.run.budget import awac_schedule_steps, updates_due
@@ -53,6 +54,7 @@ from robotime.teachers.base import Teacher, batch_obs, check_teacher
 from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
 
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
+ACTING_RULES = {"mode": "argmax", "switch": "switch"}  # deterministic ways to act: their gripper rule
 
 
 PREVIOUS_ACTION = "previous_action"
@@ -180,34 +182,41 @@ class Run:
         return act
 
     def _evaluate(self, learner: Learner, state: LearnerState, episodes: int, label: str,
-                  stochastic: bool = False) -> EvalResult:
-        """Success of the mode policy (the paper's evaluation) or, with ``stochastic``, of
-        the sampled one the student acts with online, on the same evaluation seeds."""
+                  acting: str = "mode") -> EvalResult:
+        """Success on the run's evaluation seeds of the student acting by ``acting``: its
+        "mode" (the paper's evaluation), its mode arm with the "switch" gripper rule
+        (``robotime.gripper``), or "sampled" actions, as it acts online."""
         counter = iter(range(1 << 30))
         key = jax.random.PRNGKey(EVAL_SEED_OFFSET + self.config.seed)
 
-        def policy(obs: dict[str, np.ndarray]) -> np.ndarray:
+        def sampled(obs: dict[str, np.ndarray]) -> np.ndarray:
             student_obs = self._student_obs(batch_obs(obs))
-            if stochastic:
-                return np.asarray(learner.act(state.actor_params, student_obs, jax.random.fold_in(key, next(counter)))[0][0])
-            return np.asarray(learner.mode_action(state.actor_params, student_obs)[0])
+            return np.asarray(learner.act(state.actor_params, student_obs, jax.random.fold_in(key, next(counter)))[0][0])
 
+        def distribution(obs: dict[str, np.ndarray]) -> ActionDistribution:
+            params = learner.distribution(state.actor_params, self._student_obs(obs))
+            return ActionDistribution.from_params(jax.device_get(params))
+
+        policy = sampled if acting == "sampled" else DeterministicController(distribution, ACTING_RULES[acting])
         return evaluate(self.eval_env, policy, episodes, seed=self.config.seed, description=label,
                         show_progress=self.show_progress)
 
-    def _teacher_success(self) -> EvalResult:
-        """The teacher under the same evaluation (same seeds and episodes), cached."""
+    def _teacher_success(self, acting: str = "mode") -> EvalResult:
+        """The teacher under the same evaluation (same seeds and episodes, its mode arm and
+        the gripper by ``ACTING_RULES[acting]``), cached."""
         c = self.config
+        rule = ACTING_RULES[acting]
         cache = None if self.custom_env or self.custom_teacher else (
             Path(c.dataset_cache)
-            / f"teacher-eval-{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}-m{c.eval_episodes}"
-              f"-s{c.seed}.json")
+            / f"teacher-eval-{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}"
+              f"{'' if rule == 'argmax' else '-' + rule}-m{c.eval_episodes}-s{c.seed}.json")
         if cache is not None and cache.exists():
             d = json.loads(cache.read_text())
             return EvalResult(d["success"], tuple(d["ci95"]), d["any_step_success"], d["episodes"])
         env = self.env if self.custom_env else make_env(c.task, c.triplet, obs_mode="state")
-        result = evaluate(env, lambda o: self.teacher(batch_obs(o)).mode()[0], c.eval_episodes, seed=c.seed,
-                          description="teacher", show_progress=self.show_progress)
+        result = evaluate(env, DeterministicController(self.teacher, rule), c.eval_episodes, seed=c.seed,
+                          description=f"teacher{'' if rule == 'argmax' else ', ' + rule + ' gripper'}",
+                          show_progress=self.show_progress)
         if cache is not None:
             cache.parent.mkdir(parents=True, exist_ok=True)
             _write_json(cache, result.as_dict())
@@ -323,8 +332,9 @@ class Run:
 
         final = self._evaluate(learner, state, c.eval_episodes, "final eval")
         recorder.eval(progress.gradient_steps, n_used(), len(online_eps), final)
-        sampled = self._evaluate(learner, state, c.eval_episodes, "final eval, sampled actions", stochastic=True)
-        teacher = self._teacher_success()
+        sampled = self._evaluate(learner, state, c.eval_episodes, "final eval, sampled actions", acting="sampled")
+        switch = self._evaluate(learner, state, c.eval_episodes, "final eval, switch gripper", acting="switch")
+        teacher, teacher_switch = self._teacher_success(), self._teacher_success("switch")
         result = {
             "method": m.name, "task": c.task, "triplet": c.triplet, "teacher": c.teacher,
             "obs_mode": c.obs_mode, "budget": c.budget, "offline_fraction": c.offline_fraction, "seed": c.seed,
@@ -332,6 +342,7 @@ class Run:
             "final_any_step_success": final.any_step_success, "eval_episodes": final.episodes,
             "final_sampled_success": sampled.success, "final_sampled_ci95": list(sampled.ci95),
             "teacher_success": teacher.success, "teacher_ci95": list(teacher.ci95),
+            **switch_fields(switch, teacher_switch),
             "episodes_used": n_used(), "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
             "online_student_success": float(np.mean([episode_success(e) for e in online_eps])) if online_eps else None,
             "gradient_steps": progress.gradient_steps, "updates_per_step": c.updates_per_step,
@@ -379,6 +390,30 @@ def load_trained(out: str | Path, teacher: Teacher | None = None) -> tuple[Run, 
     state = learner.state_from_bytes((out / CHECKPOINT).read_bytes())
     run.normalizer = ObsNormalizer.load(out / "normalizer.json")
     return run, learner, state
+
+
+def switch_fields(student: EvalResult, teacher: EvalResult) -> dict[str, Any]:
+    """The result fields of the switch-gripper evaluation of a student and its teacher."""
+    return {"final_switch_success": student.success, "final_switch_ci95": list(student.ci95),
+            "teacher_switch_success": teacher.success, "teacher_switch_ci95": list(teacher.ci95)}
+
+
+def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None) -> dict[str, Any]:
+    """Evaluate a finished run's student and teacher with the switch gripper rule, on the
+    run's evaluation seeds, into its ``result.json`` (runs made before the rule existed
+    lack it); a result that has it is returned as it is."""
+    path = Path(out) / RESULT
+    if not path.exists():
+        raise ConfigError(f"{out} has no {RESULT}: only a finished run can be evaluated again")
+    result = json.loads(path.read_text())
+    if "final_switch_success" in result:
+        return result
+    run, learner, state = load_trained(out, teacher)
+    run.show_progress = True
+    switch = run._evaluate(learner, state, run.config.eval_episodes, "switch gripper", acting="switch")
+    result.update(switch_fields(switch, run._teacher_success("switch")))
+    _write_json(path, result)
+    return result
 
 
 def episode_limit(env: gym.Env) -> int:

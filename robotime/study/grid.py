@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
+import numpy as np
+
 from robotime.config import ConfigError, RunConfig
 from robotime.study.report import load_result, mean_and_spread
 
@@ -172,77 +174,103 @@ def _mean_of(rs: list[dict], field: str) -> float | None:
 
 
 def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, dict]:
-    """Mean and standard deviation over seeds of the mode success, and means of the other
-    rates (sampled, red on blue at some step, the run's own student episodes), per ``key(result)``."""
+    """Mean and standard deviation over seeds of the mode success and of the switch-gripper
+    success (``robotime.gripper``), and means of the other rates (sampled, red on blue at
+    some step, the run's own student episodes, the teacher's), per ``key(result)``."""
     groups: dict[Any, list[dict]] = {}
     for r in results:
         groups.setdefault(key(r), []).append(r)
     summary = {}
     for k, rs in groups.items():
         mean, std = mean_and_spread([r["final_success"] for r in rs])
+        switch = [r.get("final_switch_success") for r in rs]
+        switch_mean, switch_std = (None, None) if None in switch else mean_and_spread(switch)
         walls = [r["wall_seconds"] for r in rs]
         summary[k] = {"success_mean": mean, "success_std": std, "seeds": [r["seed"] for r in rs],
                       "per_seed": [r["final_success"] for r in rs],
+                      "switch_mean": switch_mean, "switch_std": switch_std,
                       "sampled_mean": _mean_of(rs, "final_sampled_success"),
                       "any_step_mean": _mean_of(rs, "final_any_step_success"),
                       "online_student_success_mean": _mean_of(rs, "online_student_success"),
                       "teacher_mean": _mean_of(rs, "teacher_success"),
+                      "teacher_switch_mean": _mean_of(rs, "teacher_switch_success"),
                       "offline_fraction": rs[0]["offline_fraction"], "gradient_steps": rs[0]["gradient_steps"],
                       "wall_seconds_mean": mean_and_spread(walls)[0], "wall_seconds_range": [min(walls), max(walls)]}
     return summary
 
 
+def _rows(methods: Sequence[str], values: Sequence[Any], widths: Sequence[int],
+          cell: Callable[[str, Any], str | None], every_method: bool = False) -> list[str]:
+    """One table row per method ("-" where it has no cell), leaving out the methods with
+    no cell at all unless ``every_method``."""
+    rows = []
+    for method in methods:
+        cells = [cell(method, v) for v in values]
+        if every_method or any(c is not None for c in cells):
+            rows.append(f"{method:14s}" + "".join(("-" if c is None else c).rjust(w) for c, w in zip(cells, widths)))
+    return rows
+
+
 def sweep_table(study: dict, results: list[dict]) -> str:
     """Rows: methods; columns: the swept values; cells: mean ± sd of the mode policy's
-    success over the finished seeds (with the seed count); then the mean success of the
-    same students with sampled actions, each method's paired gap to the best method, and
-    the teacher."""
-    param, values = study["param"], study["values"]
+    success over the finished seeds (with the seed count), and each method's paired gap
+    to the best method; then the same for the mode arm with the switch gripper rule, the
+    mean success of the same students with sampled actions, and the teacher."""
+    param, values, methods = study["param"], study["values"], study["methods"]
     summary = summarise(results, lambda r: (r["method"], r["value"]))
     widths = [max(18, len(f"{param}={v}") + 2) for v in values]
-    header = f"{'method':14s}" + "".join(f"{param}={v}".rjust(w) for v, w in zip(values, widths))
-    rows = [header]
-    for method in study["methods"]:
-        cells = []
-        for v, w in zip(values, widths):
+
+    def rate(mean_key: str, std_key: str, seeds: bool = False) -> Callable[[str, Any], str | None]:
+        def cell(method: str, v: Any) -> str | None:
             s = summary.get((method, v))
-            cell = "-" if s is None else (f"{100 * s['success_mean']:7.1f} ± {100 * s['success_std']:4.1f}%"
-                                          f" ({len(s['seeds'])})")
-            cells.append(cell.rjust(w))
-        rows.append(f"{method:14s}" + "".join(cells))
-    sampled_rows = []
-    for method in study["methods"]:
-        cells = [summary.get((method, v), {}).get("sampled_mean") for v in values]
-        if any(c is not None for c in cells):
-            sampled_rows.append(f"{method:14s}" + "".join(("-" if c is None else f"{100 * c:7.1f}%").rjust(w)
-                                                          for c, w in zip(cells, widths)))
-    if sampled_rows:
-        rows += ["the same students acting with sampled actions (mean over the seeds):"] + sampled_rows
-    gaps = gaps_to_best(study, results)
+            if s is None or s[mean_key] is None:
+                return None
+            return f"{100 * s[mean_key]:7.1f} ± {100 * s[std_key]:4.1f}%" + (f" ({len(s['seeds'])})" if seeds else "")
+        return cell
+
+    def gap(gaps: dict[str, dict]) -> Callable[[str, Any], str | None]:
+        def cell(method: str, v: Any) -> str | None:
+            g = gaps.get(f"{method} {param}={v}")
+            return None if g is None else "best" if g["best"] == method else \
+                f"{100 * g['gap_mean']:+.1f} ± {100 * g['gap_se']:.1f}"
+        return cell
+
+    rows = [f"{'method':14s}" + "".join(f"{param}={v}".rjust(w) for v, w in zip(values, widths))]
+    rows += _rows(methods, values, widths, rate("success_mean", "success_std", seeds=True), every_method=True)
     rows.append("mode success minus the best method's at each value, paired over seeds (± standard error):")
-    for method in study["methods"]:
-        cells = [gaps.get(f"{method} {param}={v}") for v in values]
-        rows.append(f"{method:14s}" + "".join(
-            ("-" if g is None else "best" if g["best"] == method else
-             f"{100 * g['gap_mean']:+.1f} ± {100 * g['gap_se']:.1f}").rjust(w) for g, w in zip(cells, widths)))
-    if results:
-        per_seed = ", ".join(f"{100 * t:.1f}% (seed {seed})" for seed, t in teacher_by_seed(results).items())
-        rows.append(f"{'teacher':14s}  {per_seed}, on each seed's evaluation episodes")
+    rows += _rows(methods, values, widths, gap(gaps_to_best(study, results)), every_method=True)
+    switch_rows = _rows(methods, values, widths, rate("switch_mean", "switch_std"))
+    if switch_rows:
+        rows += ["the mode arm with the switch gripper rule (robotime.gripper), mean ± sd over the seeds:"]
+        rows += switch_rows + ["its gap to the best method's, paired over seeds:"]
+        rows += _rows(methods, values, widths, gap(gaps_to_best(study, results, "final_switch_success")))
+    sampled = _rows(methods, values, widths, lambda m, v: None if summary.get((m, v), {}).get("sampled_mean") is None
+                    else f"{100 * summary[(m, v)]['sampled_mean']:7.1f}%")
+    if sampled:
+        rows += ["the same students acting with sampled actions (mean over the seeds):"] + sampled
+    for label, by_seed in (("teacher", teacher_by_seed(results)),
+                           ("switch gripper", teacher_by_seed(results, "teacher_switch_success"))):
+        if by_seed:
+            per_seed = ", ".join(f"{100 * t:.1f}% (seed {seed})" for seed, t in by_seed.items())
+            rows.append(f"{label:14s}  {per_seed}, the teacher on each seed's evaluation episodes")
     return "\n".join(rows)
 
 
-def gaps_to_best(study: dict, results: list[dict]) -> dict[str, dict]:
-    """At each swept value, every method's success minus the best method's (the highest
-    mean), paired over the seeds both finished: the mean difference and its standard
-    error (sd / sqrt(seeds)), keyed ``"<method> <param>=<value>"``."""
-    by = {(r["method"], r["value"], r["seed"]): r["final_success"] for r in results}
-    summary = summarise(results, lambda r: (r["method"], r["value"]))
+def gaps_to_best(study: dict, results: list[dict], field: str = "final_success") -> dict[str, dict]:
+    """At each swept value, every method's success (``field``) minus the best method's
+    (the highest mean), paired over the seeds both finished: the mean difference and its
+    standard error (sd / sqrt(seeds)), keyed ``"<method> <param>=<value>"``. Runs that
+    lack ``field`` (older results) are left out."""
+    by = {(r["method"], r["value"], r["seed"]): r[field] for r in results if r.get(field) is not None}
+    means: dict[tuple[str, Any], list[float]] = {}
+    for (m, v, _), x in by.items():
+        means.setdefault((m, v), []).append(x)
     gaps = {}
     for v in study["values"]:
-        ranked = [m for m in study["methods"] if (m, v) in summary]
+        ranked = [m for m in study["methods"] if (m, v) in means]
         if not ranked:
             continue
-        best = max(ranked, key=lambda m: summary[(m, v)]["success_mean"])
+        best = max(ranked, key=lambda m: float(np.mean(means[(m, v)])))
         for m in ranked:
             seeds = [s for s in study["seeds"] if (m, v, s) in by and (best, v, s) in by]
             diff = [by[(m, v, s)] - by[(best, v, s)] for s in seeds]
@@ -252,15 +280,16 @@ def gaps_to_best(study: dict, results: list[dict]) -> dict[str, dict]:
     return gaps
 
 
-def teacher_by_seed(results: Iterable[dict]) -> dict[int, float]:
-    """The teacher's success on each seed's evaluation episodes (the same for every point
-    of a seed, whatever the method or the swept value)."""
-    return {r["seed"]: r["teacher_success"] for r in sorted(results, key=lambda r: r["seed"])}
+def teacher_by_seed(results: Iterable[dict], field: str = "teacher_success") -> dict[int, float]:
+    """The teacher's success (``field``) on each seed's evaluation episodes (the same for
+    every point of a seed, whatever the method or the swept value)."""
+    return {r["seed"]: r[field] for r in sorted(results, key=lambda r: r["seed"]) if r.get(field) is not None}
 
 
 def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
-    """Success (mode policy, mean ± sd over seeds) against the swept value, one line per
-    method, with the teacher as a dashed line: the paper's figure 5 style."""
+    """Success (mean ± sd over seeds) against the swept value, one line per method, with
+    the teacher as a dashed line: the paper's figure 5 style; the mode policy, and beside
+    it the mode arm with the switch gripper rule where the runs have it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -268,25 +297,29 @@ def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
 
     param = study["param"]
     summary = summarise(results, lambda r: (r["method"], r["value"]))
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for method in study["methods"]:
-        xs = [v for v in study["values"] if (method, v) in summary]
-        ax.errorbar(xs, [summary[(method, v)]["success_mean"] for v in xs],
-                    yerr=[summary[(method, v)]["success_std"] for v in xs], marker="o", capsize=3, label=method)
-    if results:
-        ax.axhline(mean_and_spread(list(teacher_by_seed(results).values()))[0], color="k", linestyle="--",
-                   label="teacher (mean over seeds)")
+    panels = [("success_mean", "success_std", "teacher_success", "mode policy (the paper's evaluation)")]
+    if any(s["switch_mean"] is not None for s in summary.values()):
+        panels.append(("switch_mean", "switch_std", "teacher_switch_success", "mode arm, switch gripper"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4), squeeze=False)
     base = study["base"]
     values = study["values"]
     numeric = all(isinstance(v, (int, float)) for v in values)  # else categories: student_previous_action
-    if numeric and min(values) > 0 and max(values) >= 30 * min(values):  # temperatures, learning rates, bounds
-        ax.set_xscale("log")
-    ax.set_xlabel(param)
-    ax.set_ylabel("success of the mode policy (mean ± sd over seeds)")
-    ax.set_ylim(0, 1)
-    ax.set_title(f"{base.get('task', 'ministack')} triplet {base.get('triplet', '1')}, "
-                 f"{base.get('teacher', 'generalization')} teacher")
-    ax.legend()
+    for ax, (mean_key, std_key, teacher_key, title) in zip(axes[0], panels):
+        for method in study["methods"]:
+            xs = [v for v in values if (method, v) in summary and summary[(method, v)][mean_key] is not None]
+            ax.errorbar(xs, [summary[(method, v)][mean_key] for v in xs],
+                        yerr=[summary[(method, v)][std_key] for v in xs], marker="o", capsize=3, label=method)
+        teacher = list(teacher_by_seed(results, teacher_key).values())
+        if teacher:
+            ax.axhline(mean_and_spread(teacher)[0], color="k", linestyle="--", label="teacher (mean over seeds)")
+        if numeric and min(values) > 0 and max(values) >= 30 * min(values):  # temperatures, learning rates, bounds
+            ax.set_xscale("log")
+        ax.set_xlabel(param)
+        ax.set_ylabel("success (mean ± sd over seeds)")
+        ax.set_ylim(0, 1)
+        ax.set_title(f"{base.get('task', 'ministack')} triplet {base.get('triplet', '1')}, "
+                     f"{base.get('teacher', 'generalization')} teacher: {title}", fontsize=9)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
@@ -301,7 +334,8 @@ def write_report(out: str | Path) -> str:
     table = sweep_table(study, results)
     (out / "table.txt").write_text(table + "\n")
     summary = summarise(results, lambda r: f"{r['method']} {study['param']}={r['value']}")
-    (out / "summary.json").write_text(json.dumps({"study": study, "summary": summary,
-                                                  "gap_to_best": gaps_to_best(study, results)}, indent=2))
+    (out / "summary.json").write_text(json.dumps({
+        "study": study, "summary": summary, "gap_to_best": gaps_to_best(study, results),
+        "switch_gap_to_best": gaps_to_best(study, results, "final_switch_success")}, indent=2))
     plot_sweep(study, results, out / f"success_vs_{study['param']}.png")
     return table

@@ -23,19 +23,26 @@ def load_evals(run_dir: str | Path) -> list[dict]:
     return [r for r in map(json.loads, lines) if r.get("kind") == "eval"]
 
 
+def _percent(x: float | None) -> str:
+    return f"{'-':>8s}" if x is None else f"{100 * x:7.1f}%"
+
+
 def results_table(results: Iterable[dict], teacher: dict | None = None) -> str:
     """A plain-text table: method, budget, offline fraction, success of the mode policy with
-    its CI, success of the sampled policy (the student as it acts online), wall time."""
-    rows = [f"{'method':14s} {'budget':>6s} {'offline':>7s} {'success':>8s} {'95% CI':>13s} {'sampled':>8s} "
-            f"{'grad steps':>10s} {'wall s':>7s}"]
+    its CI, of the mode arm with the switch gripper rule (``robotime.gripper``), of the
+    sampled policy (the student as it acts online), gradient steps, wall time. ``teacher``:
+    its ``success``, ``ci95`` and (optionally) ``switch_success``."""
+    rows = [f"{'method':14s} {'budget':>6s} {'offline':>7s} {'success':>8s} {'95% CI':>13s} {'switch':>8s} "
+            f"{'sampled':>8s} {'grad steps':>10s} {'wall s':>7s}"]
     if teacher is not None:
         lo, hi = teacher["ci95"]
-        rows.append(f"{'teacher':14s} {'':>6s} {'':>7s} {100 * teacher['success']:7.1f}% {100 * lo:5.1f}-{100 * hi:5.1f}%")
+        rows.append(f"{'teacher':14s} {'':>6s} {'':>7s} {100 * teacher['success']:7.1f}% {100 * lo:5.1f}-{100 * hi:5.1f}% "
+                    f"{_percent(teacher.get('switch_success'))}")
     for r in results:
         lo, hi = r["success_ci95"]
         rows.append(f"{r['method']:14s} {r['budget']:6d} {r['offline_fraction']:7.2f} {100 * r['final_success']:7.1f}% "
-                    f"{100 * lo:5.1f}-{100 * hi:5.1f}% {100 * r['final_sampled_success']:7.1f}% "
-                    f"{r['gradient_steps']:10d} {r['wall_seconds']:7.0f}")
+                    f"{100 * lo:5.1f}-{100 * hi:5.1f}% {_percent(r.get('final_switch_success'))} "
+                    f"{_percent(r.get('final_sampled_success'))} {r['gradient_steps']:10d} {r['wall_seconds']:7.0f}")
     return "\n".join(rows)
 
 
