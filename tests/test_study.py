@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from robotime.cli import main
-from robotime.config import ConfigError
+from robotime.config import ConfigError, RunConfig
 from robotime.study.grid import gaps_to_best, load_study, make_grid, summarise, sweep_table
 
 TINY_ARGS = ["--task", "ministack", "--triplet", "2", "--budget", "2", "--offline-fraction", "0.5",
@@ -182,3 +182,16 @@ def test_the_switch_gripper_block_ranks_the_methods_on_its_own_success():
     assert "85.0 ±" in block and "-15.0 ± 5.0" in block and "60.0% (seed 0)" in block
     older = [{k: v for k, v in r.items() if "switch" not in k} for r in results]  # runs made before the rule
     assert "switch gripper rule" not in sweep_table(study, older)
+
+
+def test_a_new_studys_teacher_data_goes_under_it_and_an_older_study_keeps_its_cache(tmp_path):
+    points = make_grid({"budget": 10}, ["r-crr"], "beta", [0.5], [0], tmp_path / "new")
+    assert points[0].config.dataset_cache == str(tmp_path / "new" / "datasets")
+    assert make_grid({"budget": 10}, ["r-crr"], "beta", [0.5], [1], tmp_path / "new")  # grows as before
+    older = tmp_path / "older"
+    make_grid({"budget": 10}, ["r-crr"], "beta", [0.5], [0], older)
+    study = json.loads((older / "study.json").read_text())
+    del study["base"]["dataset_cache"]  # as studies were written before their data went under them
+    (older / "study.json").write_text(json.dumps(study))
+    grown = make_grid({"budget": 10}, ["r-crr"], "beta", [0.5], [1], older)
+    assert grown[0].config.dataset_cache == RunConfig().dataset_cache

@@ -51,7 +51,9 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
               seeds: Sequence[int], out: str | Path) -> list[GridPoint]:
     """Every (method, value, seed) point as a validated RunConfig; ``base`` holds the
     settings shared by all points; without an ``offline_fraction`` there each method gets
-    its own (``OFFLINE_FRACTION_OF_DATA``). Writes ``study.json`` describing the study: a grid run
+    its own (``OFFLINE_FRACTION_OF_DATA``), and without a ``dataset_cache`` the teacher data
+    goes under ``out/datasets`` (studies begun before that keep the default cache). Writes
+    ``study.json`` describing the study: a grid run
     into a directory that already holds a study with the same swept setting and base
     adds its methods, values and seeds to it (more seeds for some points, say)."""
     if param not in SWEEPABLE:
@@ -61,6 +63,10 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
     if not methods or not values or not seeds:
         raise ConfigError("a study needs at least one method, one value and one seed")
     out = Path(out)
+    path = out / STUDY_FILE
+    stored = json.loads(path.read_text()) if path.exists() else None
+    if "dataset_cache" not in base and (stored is None or "dataset_cache" in stored["base"]):
+        base = {**base, "dataset_cache": str(out / "datasets")}  # a study's teacher data stays under it
 
     def fraction(method: str) -> dict[str, float]:
         from robotime.agents.methods import get_method
@@ -75,9 +81,7 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
     out.mkdir(parents=True, exist_ok=True)
     study = json.loads(json.dumps({"param": param, "values": list(values), "methods": list(methods),
                                    "seeds": list(seeds), "base": base}))
-    path = out / STUDY_FILE
-    if path.exists():  # the study grows: its description is the union of every grid run into it
-        stored = json.loads(path.read_text())
+    if stored is not None:  # the study grows: its description is the union of every grid run into it
         if (stored["param"], stored["base"]) != (param, study["base"]):
             raise ConfigError(f"{out} holds a study of {stored['param']!r} with other shared settings "
                               f"({stored['base']}); give this grid another --out")
