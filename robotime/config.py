@@ -180,7 +180,9 @@ class RunConfig:
                                           f"{self.budget} at fraction {self.offline_fraction} leaves 0 teacher "
                                           "episodes: raise the budget or the fraction")
         if method.data != "D" and self.n_online == 0:
-            raise bad("offline_fraction", f"{self.method} needs student episodes: use a fraction below 1")
+            raise bad("offline_fraction", f"{self.method} needs student episodes, but a budget of {self.budget} at "
+                                          f"fraction {self.offline_fraction} leaves 0: lower the fraction or raise "
+                                          "the budget")
         if self.warmup_updates < 0:
             raise bad("warmup_updates", "must be 0 (no warm-up) or a positive number of gradient steps")
         if self.warmup_updates and method.trains_offline_updates:

@@ -40,6 +40,16 @@ def test_bad_arguments_are_reported_not_raised(capsys):
     assert "unknown teacher 'expert'" in capsys.readouterr().err
 
 
+def test_a_store_path_that_is_wrong_is_reported_in_the_users_words(tmp_path, capsys):
+    a_file = tmp_path / "te.json"
+    a_file.write_text("{}")
+    assert main(["collect", "--teacher", "mastery", "--episodes", "1", "--out", str(a_file), "--quiet"]) == 2
+    assert "is a file; an episode store is a directory" in capsys.readouterr().err
+    assert main(["export-minari", str(tmp_path / "nope"), "--out", "robotime/x-v0"]) == 2
+    err = capsys.readouterr().err
+    assert "holds no episode store" in err and "robotime collect" in err and "spec=..." not in err
+
+
 def test_collect_resumes_to_the_requested_count_and_exports(tmp_path):
     store_dir = tmp_path / "d"
     args = ["collect", "--triplet", "5", "--teacher", "generalization", "--out", str(store_dir), "--quiet"]

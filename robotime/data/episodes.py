@@ -307,9 +307,12 @@ class EpisodeStore:
     def _open_spec(self, spec: Mapping[str, Any] | None) -> dict[str, Any]:
         path = self.directory / SPEC_FILE
         given = None if spec is None else normalise_spec(spec)
+        if self.directory.exists() and not self.directory.is_dir():
+            raise StoreError(f"{self.directory} is a file; an episode store is a directory: choose another path")
         if not path.exists():
             if given is None:
-                raise StoreError(f"{self.directory} holds no episode store (no {SPEC_FILE}); pass spec=... to create one")
+                raise StoreError(f"{self.directory} holds no episode store (no {SPEC_FILE}): give a directory that "
+                                 "robotime collect or a run wrote (from Python, EpisodeStore(path, spec) creates one)")
             self.directory.mkdir(parents=True, exist_ok=True)
             _write_atomic(path, lambda f: f.write(json.dumps(given, indent=2, sort_keys=True).encode()))
             return given
@@ -322,7 +325,8 @@ class EpisodeStore:
             details = "; ".join(f"{k}: stored {stored.get(k)!r}, given {given.get(k)!r}" for k in fields)
             raise StoreError(
                 f"{path} was created with a different spec (mismatching fields: {details}). "
-                "Use another directory for this data, or open this store with spec=None to read it as it is."
+                "Collect this data into another directory (from Python, EpisodeStore(path) reads the store as "
+                "it is)."
             )
         return stored
 
