@@ -319,3 +319,55 @@ def test_an_environment_without_a_time_limit_is_refused_before_anything_is_colle
         train(tiny(tmp_path, method="r-crr", budget=2), tmp_path / "run", env=Endless(),
               teacher=ScriptedTeacher("mastery"), show_progress=False)
     assert not list((tmp_path / "run").glob("offline/episode_*"))
+
+
+class _Still:
+    """A teacher for any observations: the arm still, the gripper open."""
+
+    def __call__(self, obs):
+        from robotime.distributions import ActionDistribution
+
+        n = len(next(iter(obs.values())))
+        return ActionDistribution(np.zeros((n, 4), np.float32), np.full((n, 4), 0.3, np.float32),
+                                  np.tile(np.float32([[2.0, -2.0]]), (n, 1)))
+
+
+def test_an_environment_with_box_observations_is_read_as_one_state_key(tmp_path):
+    from gymnasium.wrappers import FlattenObservation
+
+    from robotime.tasks.ministack.env import MiniStackEnv
+
+    env = FlattenObservation(MiniStackEnv(triplet="1"))  # one Box: no keys at all
+    result = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "run",
+                   env=env, teacher=_Still(), show_progress=False)
+    assert result["episodes_used"] == 2
+    stored = EpisodeStore(tmp_path / "run" / "offline").load(0)[0]
+    assert set(stored["obs"]) == {"state"} and stored["obs"]["state"].shape[1:] == env.observation_space.shape
+
+
+@pytest.mark.parametrize("breaks, message", [
+    ("info", "step info lacks \\['success'\\]"),
+    ("actions", "Box action space of shape \\(5,\\)"),
+    ("observations", "observations as a Dict"),
+])
+def test_an_environment_that_breaks_the_contract_is_refused_before_anything_is_collected(tmp_path, breaks, message):
+    import gymnasium as gym
+
+    from robotime.tasks.ministack.env import MiniStackEnv
+
+    class Broken(gym.Wrapper):
+        def __init__(self):
+            super().__init__(MiniStackEnv(triplet="1"))
+            if breaks == "actions":
+                self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
+            if breaks == "observations":
+                self.observation_space = gym.spaces.Discrete(3)
+
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return obs, reward, terminated, truncated, {k: v for k, v in info.items() if k != "success"}
+
+    with pytest.raises(ConfigError, match=message):
+        train(tiny(tmp_path, method="r-crr", budget=2), tmp_path / "run", env=Broken(), teacher=_Still(),
+              show_progress=False)
+    assert not list((tmp_path / "run").glob("offline/episode_*"))

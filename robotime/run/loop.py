@@ -48,6 +48,7 @@ from robotime.progress import progress_bar
 from robotime.run.actors import rollout
 from robotime.run.budget import awac_schedule_steps, updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
+from robotime.run.contract import check_env, episode_limit
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
@@ -106,9 +107,10 @@ class Run:
         self.custom_env = env is not None
         self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
         data_mode = OBS_MODE_OF_DATA[config.obs_mode]
-        self.env = env or make_env(config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size,
-                                   reward="sparse")
-        self.eval_env = eval_env or (self.env if self.custom_env else make_env(
+        # A user's environment is checked against the contract (run/contract.py) before anything is collected.
+        self.env = check_env(env) if env is not None else make_env(
+            config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size, reward="sparse")
+        self.eval_env = check_env(eval_env) if eval_env is not None else (self.env if self.custom_env else make_env(
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
         self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
         self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
@@ -414,17 +416,6 @@ def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None) -> di
     result.update(switch_fields(switch, run._teacher_success("switch")))
     _write_json(path, result)
     return result
-
-
-def episode_limit(env: gym.Env) -> int:
-    """The most steps an episode of ``env`` can take: its ``episode_steps`` (robotime's
-    tasks) or its registered ``max_episode_steps`` (gymnasium's TimeLimit)."""
-    limit = getattr(env.unwrapped, "episode_steps", None) or (env.spec.max_episode_steps if env.spec else None)
-    if not limit:
-        raise ConfigError(f"cannot tell how long episodes of {env} last, so the student replay cannot be sized; "
-                          "give the environment an 'episode_steps' attribute (the most steps an episode takes) "
-                          "or make it with gymnasium.make(..., max_episode_steps=...)")
-    return int(limit)
 
 
 def dataset_name(c: RunConfig) -> str:
