@@ -189,8 +189,10 @@ def _train(args: argparse.Namespace) -> int:
     config = _run_config(args)
     result = train(config, args.out, show_progress=not args.quiet)
     lo, hi = result["success_ci95"]
+    switch = (f" (with the switch gripper {100 * result['final_switch_success']:.1f} vs "
+              f"{100 * result['teacher_switch_success']:.1f} %)" if "final_switch_success" in result else "")
     print(f"{result['method']}: success {100 * result['final_success']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f}) "
-          f"vs teacher {100 * result['teacher_success']:.1f} %; {result['episodes_used']} episodes "
+          f"vs teacher {100 * result['teacher_success']:.1f} %{switch}; {result['episodes_used']} episodes "
           f"({result['offline_episodes']} teacher, {result['online_episodes']} student), "
           f"{result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s; results in {args.out}")
     return 0
