@@ -35,6 +35,7 @@ from robotime.agents.networks import Actor, NetworkConfig, ObsField, ObsSpec, du
 from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import ACTION_DIMS, ARM_DIMS, GRIPPER_CLASSES, ActionDistribution
 from robotime.gripper import DeterministicController
+from robotime.run.contract import STATE_KEY
 
 POLICY_FORMAT = "robotime-policy"
 POLICY_VERSION = 1
@@ -71,6 +72,8 @@ class Policy:
 
     def _inputs(self, obs: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], bool]:
         """The network's inputs of raw observations, and whether they were one step (unbatched)."""
+        if not isinstance(obs, Mapping) and [f.key for f in self.spec] == [STATE_KEY]:
+            obs = {STATE_KEY: obs}  # trained on an environment of Box observations (run/contract.py)
         if not isinstance(obs, Mapping):
             raise PolicyError(f"a policy acts on a dict of observations; got {type(obs).__name__}")
         missing = [f.key for f in self.spec if f.key not in obs]

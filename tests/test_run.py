@@ -343,6 +343,11 @@ def test_an_environment_with_box_observations_is_read_as_one_state_key(tmp_path)
     assert result["episodes_used"] == 2
     stored = EpisodeStore(tmp_path / "run" / "offline").load(0)[0]
     assert set(stored["obs"]) == {"state"} and stored["obs"]["state"].shape[1:] == env.observation_space.shape
+    from robotime.policy import load_policy
+
+    obs, _ = env.reset(seed=3)
+    action = load_policy(tmp_path / "run").act(obs)  # the environment's own Box observation
+    assert action.shape == (5,) and action[4] in (0.0, 1.0)
 
 
 @pytest.mark.parametrize("breaks, message", [
