@@ -122,14 +122,32 @@ def _collect(args: argparse.Namespace) -> int:
 def _export_minari(args: argparse.Namespace) -> int:
     import warnings
 
-    from robotime.data.minari_export import export_minari
+    from robotime.data.minari_io import export_minari
 
     with warnings.catch_warnings():  # Minari nags about optional metadata (author, permalink, eval env)
         warnings.filterwarnings("ignore", category=UserWarning, module="minari")
         dataset = export_minari(args.directory, args.out, minari_root=args.root)
-    where = args.root or "$MINARI_DATASETS_PATH (default ~/.minari/datasets)"
+    root = Path(args.root).resolve()
     print(f"exported {dataset.total_episodes} episodes ({dataset.total_steps} steps) as Minari dataset {args.out!r} "
-          f"under {where}; load it with minari.load_dataset({args.out!r})")
+          f"under {root}; load it with MINARI_DATASETS_PATH={root} and minari.load_dataset({args.out!r}), or "
+          f"robotime import-minari {args.out} --root {args.root}")
+    return 0
+
+
+def _import_minari(args: argparse.Namespace) -> int:
+    import warnings
+
+    from robotime.data.minari_io import import_minari, minari_spec
+    from robotime.run.loop import store_name_of_spec
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=UserWarning, module="minari")
+        out = (Path(args.dataset_cache) / store_name_of_spec(minari_spec(args.dataset_id, minari_root=args.root))
+               if args.dataset_cache else Path(args.out))
+        store = import_minari(args.dataset_id, out, minari_root=args.root)
+    print(f"{len(store)} teacher episodes in {out}" + (
+        f"; runs with --dataset-cache {args.dataset_cache} and the same task, triplet, teacher and seed train on them"
+        if args.dataset_cache else ""))
     return 0
 
 
@@ -340,8 +358,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("export-minari", help="export an episode store as a Minari dataset")
     p.add_argument("directory", help="episode store directory")
     p.add_argument("--out", required=True, help="Minari dataset id, e.g. robotime/ministack-1-generalization-v0")
-    p.add_argument("--root", help="Minari datasets directory (default: $MINARI_DATASETS_PATH or ~/.minari/datasets)")
+    p.add_argument("--root", default="minari", help="Minari datasets directory (default: ./minari)")
     p.set_defaults(func=_export_minari)
+
+    p = sub.add_parser("import-minari", help="read a Minari dataset written by export-minari back as teacher data")
+    p.add_argument("dataset_id", help="the dataset's id, as export-minari printed it")
+    p.add_argument("--root", default="minari", help="Minari datasets directory (default: ./minari)")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", help="the episode store to write")
+    where.add_argument("--dataset-cache", help="a run's --dataset-cache: the store goes where its runs find it")
+    p.set_defaults(func=_import_minari)
 
     p = sub.add_parser("export-policy", help="write a trained run's policy to one file (a teacher, or load_policy)")
     p.add_argument("run", help="run directory (finished or checkpointed)")

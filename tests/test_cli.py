@@ -67,9 +67,39 @@ def test_collect_resumes_to_the_requested_count_and_exports(tmp_path):
     import minari
     os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "m")
     try:
-        assert minari.load_dataset("robotime/test-v0").total_episodes == 3
+        dataset = minari.load_dataset("robotime/test-v0")
+        assert dataset.total_episodes == 3
+        env = dataset.recover_environment()  # the environment the episodes came from
+        assert env.unwrapped.triplet.name == "5" and set(env.reset(seed=0)[0]) == set(first["obs"])
     finally:
         del os.environ["MINARI_DATASETS_PATH"]
+
+
+def test_a_minari_dataset_imports_back_as_the_teacher_data_a_run_trains_on(tmp_path, capsys):
+    from robotime.config import RunConfig
+    from robotime.run.loop import dataset_dir, train
+
+    store_dir = tmp_path / "d"
+    assert main(["collect", "--triplet", "5", "--teacher", "generalization", "--out", str(store_dir),
+                 "--episodes", "2", "--quiet"]) == 0
+    root = str(tmp_path / "m")
+    assert main(["export-minari", str(store_dir), "--out", "robotime/rt-v0", "--root", root]) == 0
+    cache = tmp_path / "cache"
+    assert main(["import-minari", "robotime/rt-v0", "--root", root, "--dataset-cache", str(cache)]) == 0
+    config = RunConfig(triplet="5", teacher="generalization", method="bc", budget=2, offline_fraction=1.0,
+                       offline_updates=2, hidden=(32, 32), batch_size=16, eval_episodes=1, dataset_cache=str(cache))
+    imported = EpisodeStore(dataset_dir(config))
+    for (ours, meta), (theirs, their_meta) in zip(EpisodeStore(store_dir).episodes(), imported.episodes()):
+        assert meta == their_meta
+        np.testing.assert_array_equal(ours["actions"], theirs["actions"])
+        np.testing.assert_array_equal(ours["teacher"]["mean"], theirs["teacher"]["mean"])
+        np.testing.assert_array_equal(ours["obs"]["objects"], theirs["obs"]["objects"])
+        assert ours["success"].tolist() == theirs["success"].tolist()
+    result = train(config, tmp_path / "run", show_progress=False)
+    assert result["offline_episodes"] == 2 and len(imported) == 2  # trained on them, nothing collected
+    assert main(["import-minari", "robotime/rt-v0", "--root", root, "--out", str(tmp_path / "again")]) == 0
+    assert main(["import-minari", "robotime/none-v0", "--root", root, "--out", str(tmp_path / "x")]) == 2
+    assert "no Minari dataset 'robotime/none-v0'" in capsys.readouterr().err
 
 
 def test_a_killed_collection_loses_no_completed_episode(tmp_path):

@@ -29,7 +29,7 @@ from robotime.data.episodes import (
     flatten_episode,
     obs_spec,
 )
-from robotime.data.minari_export import export_minari
+from robotime.data.minari_io import export_minari
 
 REPO = Path(__file__).resolve().parents[1]
 IMAGE = 16

@@ -423,8 +423,19 @@ def dataset_name(c: RunConfig) -> str:
     teacher (and its version), observations and seed trains on the first ``n_offline``
     episodes of one store, so a larger budget extends a smaller one's episodes (episode
     ``i`` of a seed is the same whoever collects it)."""
-    return (f"{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}-"
-            f"{OBS_MODE_OF_DATA[c.obs_mode]}{c.image_size}-s{c.seed}")
+    return store_name(c.task, c.triplet, c.teacher, OBS_MODE_OF_DATA[c.obs_mode], c.image_size, c.seed)
+
+
+def store_name(task: str, triplet: str, teacher: str, data_mode: str, image_size: int, seed: int) -> str:
+    """The cache name of a teacher dataset (``dataset_name``), from what it holds."""
+    return f"{task}-{triplet}-{teacher_key(task, teacher)}-{data_mode}{image_size}-s{seed}"
+
+
+def store_name_of_spec(spec: dict[str, Any]) -> str:
+    """The cache name under which a run finds the teacher dataset of store spec ``spec``."""
+    images = [e["shape"] for e in spec["obs"].values() if len(e["shape"]) == 3]
+    return store_name(spec["task"], str(spec["triplet"]), spec["teacher"], "both" if images else "state",
+                      images[0][0] if images else RunConfig().image_size, spec["seed"])
 
 
 def dataset_dir(c: RunConfig) -> Path:

@@ -1,4 +1,5 @@
-"""Export an episode store as a Minari dataset (minari 0.5.4).
+"""Episode stores as Minari datasets and back (minari 0.5.4): ``export_minari`` and
+``import_minari``.
 
 What goes where:
 
@@ -14,7 +15,15 @@ What goes where:
   ``teacher_gripper_logits``. Following Gymnasium (and Minari's own collector), infos
   have T+1 entries: entry 0 is the reset info (zeros), entry t+1 belongs to step t;
 - episode metadata: ``robotime_meta`` (the episode's meta as JSON) and ``seed`` when
-  the meta has an integer seed; dataset metadata: ``robotime_spec`` (the store spec).
+  the meta has an integer seed; dataset metadata: ``robotime_spec`` (the store spec);
+- the environment spec of the built-in tasks (``robotime/MiniStack-v0``,
+  ``robotime/RGBStacking-v0`` with the store's triplet, observations and sparse reward), so
+  that ``dataset.recover_environment()`` builds the environment the episodes came from.
+
+``import_minari`` reads such a dataset back into an episode store, exactly: every step's
+teacher distribution travels in the infos, so the imported episodes are teacher data D as
+if collected here. A dataset that robotime did not write lacks those distributions (and
+robotime's action layout) and is refused.
 
 Images are stored losslessly (``jpeg_encoding=False``) unless asked otherwise. Minari
 needs a storage backend installed: ``h5py`` for "hdf5", the default (``minari[hdf5]``),
@@ -34,7 +43,7 @@ import minari
 import numpy as np
 from minari.data_collector import EpisodeBuffer
 
-from robotime.data.episodes import DIST_KEYS, EpisodeStore
+from robotime.data.episodes import DIST_KEYS, EpisodeStore, StoreError
 from robotime.distributions import ARM_DIMS, PARAM_KEYS
 
 ACTION_LOW = np.array([-1.0] * ARM_DIMS + [0.0], np.float32)
@@ -52,6 +61,24 @@ def observation_space(obs: Mapping[str, Mapping[str, Any]]) -> gym.spaces.Dict:
         else:
             spaces[key] = gym.spaces.Box(-np.inf, np.inf, shape, dtype)
     return gym.spaces.Dict(spaces)
+
+
+TASK_ENVS = {"ministack": ("robotime/MiniStack-v0", "robotime.tasks.ministack.env:MiniStackEnv"),
+             "rgb-stacking": ("robotime/RGBStacking-v0", "robotime.tasks.rgb_stacking.env:RGBStackingEnv")}
+
+
+def env_spec(spec: Mapping[str, Any]) -> gym.envs.registration.EnvSpec | None:
+    """The gymnasium spec of the built-in environment a store's episodes came from (None
+    for a user's environment): its triplet, the store's observations and the sparse reward."""
+    if spec.get("task") not in TASK_ENVS:
+        return None
+    env_id, entry_point = TASK_ENVS[spec["task"]]
+    images = [tuple(e["shape"]) for e in spec["obs"].values() if len(e["shape"]) == 3]
+    kwargs: dict[str, Any] = {"triplet": str(spec["triplet"]), "obs_mode": "both" if images else "state",
+                              "reward": "sparse"}
+    if images:
+        kwargs["image_size"] = images[0][0]
+    return gym.envs.registration.EnvSpec(id=env_id, entry_point=entry_point, kwargs=kwargs)
 
 
 def action_space() -> gym.spaces.Box:
@@ -136,6 +163,7 @@ def export_minari(
         dataset = minari.create_dataset_from_buffers(
             dataset_id,
             [next(stream)],
+            env=env_spec(spec),
             observation_space=observation_space(spec["obs"]),
             action_space=action_space(),
             algorithm_name=f"robotime:{spec.get('teacher', 'unknown')}",
@@ -152,3 +180,49 @@ def export_minari(
         dataset.storage.update_episode_metadata(({"robotime_meta": m} for m in metas), range(len(metas)))
         dataset.storage.update_metadata({"robotime_spec": spec})
         return minari.load_dataset(dataset_id)
+
+
+def _load(dataset_id: str) -> tuple[minari.MinariDataset, dict[str, Any]]:
+    """A Minari dataset under the current root and its robotime store spec."""
+    try:
+        dataset = minari.load_dataset(dataset_id)
+    except (FileNotFoundError, ValueError, gym.error.Error) as err:
+        raise StoreError(f"no Minari dataset {dataset_id!r} under {os.environ.get('MINARI_DATASETS_PATH', '~/.minari')} "
+                         f"({err}); give its id and root as export-minari printed them") from None
+    spec = dataset.storage.metadata.get("robotime_spec")
+    if spec is None:
+        raise StoreError(f"Minari dataset {dataset_id!r} was not written by robotime: it lacks the teacher's "
+                         "distribution at every step that teacher data needs; collect the data with robotime "
+                         "collect instead")
+    return dataset, spec
+
+
+def minari_spec(dataset_id: str, *, minari_root: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+    """The episode-store spec of a Minari dataset written by ``export_minari``."""
+    with datasets_path(minari_root):
+        return _load(dataset_id)[1]
+
+
+def import_minari(dataset_id: str, out: str | os.PathLike[str], *,
+                  minari_root: str | os.PathLike[str] | None = None) -> EpisodeStore:
+    """Read Minari dataset ``dataset_id`` (written by ``export_minari``) into the episode
+    store ``out``, episode for episode; episodes ``out`` already holds count (the import
+    resumes), so importing twice adds nothing."""
+    with datasets_path(minari_root):
+        dataset, spec = _load(dataset_id)
+        store = EpisodeStore(out, spec)
+        metas = list(dataset.storage.get_episode_metadata(range(dataset.total_episodes)))
+        for i, episode in enumerate(dataset.iterate_episodes()):
+            if i >= len(store):
+                store.append(episode_of(episode), json.loads(metas[i]["robotime_meta"]))
+    return store
+
+
+def episode_of(data: Any) -> dict[str, Any]:
+    """A robotime episode of a Minari ``EpisodeData`` written by ``export_minari``."""
+    infos = {key: np.asarray(value)[1:] for key, value in data.infos.items()}  # entry 0 is the reset info
+    return {"obs": {k: np.asarray(v) for k, v in data.observations.items()},
+            "actions": np.asarray(data.actions, np.float32), "rewards": np.asarray(data.rewards, np.float32),
+            "shaped_rewards": infos["shaped_rewards"].astype(np.float32),
+            "discounts": infos["discounts"].astype(np.float32), "success": infos["success"].astype(bool),
+            **{d: {p: infos[f"{d}_{p}"].astype(np.float32) for p in PARAM_KEYS} for d in DIST_KEYS}}
