@@ -121,6 +121,16 @@ class Policy:
         the mode arm, the gripper by ``gripper`` ("argmax", or "switch": ``robotime.gripper``)."""
         return DeterministicController(self.distribution, gripper)
 
+    def check_observation_space(self, space: Any) -> None:
+        """Refuse, naming what differs, an environment whose observations this policy cannot read."""
+        spaces = getattr(space, "spaces", None) or {STATE_KEY: space}  # a Box is read as one key
+        missing = [f.key for f in self.spec if f.key not in spaces]
+        wrong = [f"{f.key}: {tuple(spaces[f.key].shape)} (trained on {self._raw_shape(f)})"
+                 for f in self.spec if f.key in spaces and tuple(spaces[f.key].shape) != self._raw_shape(f)]
+        if missing or wrong:
+            raise PolicyError(f"the environment's observations do not fit the policy trained on {self._trained_on()}: "
+                              + "; ".join(([f"it lacks {missing}"] if missing else []) + wrong))
+
     # -- the file --------------------------------------------------------------------
     def _behaviour(self) -> dict[str, Any]:
         return {
@@ -217,11 +227,16 @@ class Policy:
                    config.student_previous_action, source)
 
 
-def load_policy(path: str | Path) -> Policy:
-    """A policy file or a trained run directory, ready to act (see module docstring)."""
+def load_policy(path: str | Path, env: Any = None) -> Policy:
+    """A policy file or a trained run directory, ready to act (see module docstring);
+    with ``env``, checked first to read that environment's observations."""
     path = Path(path)
     if path.is_dir():
-        return Policy.from_run(path)
-    if not path.exists():
+        policy = Policy.from_run(path)
+    elif not path.exists():
         raise PolicyError(f"no policy file or run directory at {path}")
-    return Policy.from_bytes(path.read_bytes(), origin=str(path))
+    else:
+        policy = Policy.from_bytes(path.read_bytes(), origin=str(path))
+    if env is not None:
+        policy.check_observation_space(env.observation_space)
+    return policy

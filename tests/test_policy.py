@@ -53,6 +53,9 @@ def test_mismatched_observations_are_one_line_errors_naming_what_differs(trained
         policy({k: v for k, v in obs.items() if k != "objects"})
     with pytest.raises(PolicyError, match=r"'proprio' has per-step shape \(3,\)"):
         policy({**obs, "proprio": obs["proprio"][:, :3]})
+    assert load_policy(trained_run, env=MiniStackEnv(triplet="2")).digest == policy.digest  # fits: loads
+    with pytest.raises(PolicyError, match=r"it lacks \['object_sizes', 'objects'\]"):
+        load_policy(trained_run, env=MiniStackEnv(triplet="2", obs_mode="vision"))
 
 
 def test_corrupt_truncated_and_newer_policy_files_are_refused(trained_run, tmp_path):

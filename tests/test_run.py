@@ -346,8 +346,10 @@ def test_an_environment_with_box_observations_is_read_as_one_state_key(tmp_path)
     from robotime.policy import load_policy
 
     obs, _ = env.reset(seed=3)
-    action = load_policy(tmp_path / "run").act(obs)  # the environment's own Box observation
+    action = load_policy(tmp_path / "run", env=env).act(obs)  # the environment's own Box observation
     assert action.shape == (5,) and action[4] in (0.0, 1.0)
+    run, learner, _ = load_trained(tmp_path / "run", _Still(), env)  # its own env and teacher again
+    assert [f.key for f in learner.spec] == ["state"]
 
 
 @pytest.mark.parametrize("breaks, message", [

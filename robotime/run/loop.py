@@ -382,12 +382,14 @@ class Run:
         return state, progress
 
 
-def load_trained(out: str | Path, teacher: Teacher | None = None) -> tuple[Run, Learner, LearnerState]:
+def load_trained(out: str | Path, teacher: Teacher | None = None,
+                 env: gym.Env | None = None) -> tuple[Run, Learner, LearnerState]:
     """A finished (or checkpointed) run directory, ready to act: the run with its
     normaliser, its learner and the learner state of its last checkpoint. A run trained
-    from a teacher of one's own (``train(..., teacher=...)``) needs that teacher again."""
+    on an environment or from a teacher of one's own (``train(..., env=..., teacher=...)``)
+    needs them again."""
     out = Path(out)
-    run = Run(RunConfig.load(out / "config.json"), out, teacher=teacher, show_progress=False)
+    run = Run(RunConfig.load(out / "config.json"), out, env=env, teacher=teacher, show_progress=False)
     learner = run._learner()
     state = learner.state_from_bytes((out / CHECKPOINT).read_bytes())
     run.normalizer = ObsNormalizer.load(out / "normalizer.json")
@@ -400,7 +402,8 @@ def switch_fields(student: EvalResult, teacher: EvalResult) -> dict[str, Any]:
             "teacher_switch_success": teacher.success, "teacher_switch_ci95": list(teacher.ci95)}
 
 
-def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None) -> dict[str, Any]:
+def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None,
+                          env: gym.Env | None = None) -> dict[str, Any]:
     """Evaluate a finished run's student and teacher with the switch gripper rule, on the
     run's evaluation seeds, into its ``result.json`` (runs made before the rule existed
     lack it); a result that has it is returned as it is."""
@@ -410,7 +413,7 @@ def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None) -> di
     result = json.loads(path.read_text())
     if "final_switch_success" in result:
         return result
-    run, learner, state = load_trained(out, teacher)
+    run, learner, state = load_trained(out, teacher, env)
     run.show_progress = True
     switch = run._evaluate(learner, state, run.config.eval_episodes, "switch gripper", acting="switch")
     result.update(switch_fields(switch, run._teacher_success("switch")))
