@@ -28,7 +28,7 @@ Three measurements, each on the evaluation seeds of ``--seed`` (100 episodes by 
 
 Prints the numbers and writes ``benchmarks/results/placement_credit/<name>.json``.
 
-    python benchmarks/placement_credit.py --triplet 2 --run benchmarks/results/rcrr_budget/r-crr/budget=1000/s0
+    python benchmarks/diagnostics/placement_credit.py --triplet 2 --run benchmarks/results/rcrr_budget/r-crr/budget=1000/s0
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ from robotime.tasks.registry import make_env
 from robotime.teachers import scripted
 from robotime.teachers.base import batch_obs
 
-RESULTS = Path(__file__).parent / "results" / "placement_credit"
+RESULTS = Path(__file__).parents[1] / "results" / "placement_credit"
 DELTAS = (0.25, 0.5, 1.0)
 OFFSET_BINS = ((0.0, 0.005), (0.005, 0.01), (0.01, 0.015), (0.015, 0.02), (0.02, 1.0))
 RED, BLUE = 0, 2
