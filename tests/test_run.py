@@ -222,7 +222,7 @@ def test_a_changed_teacher_never_reuses_the_cached_dataset(tmp_path, monkeypatch
     train(config, tmp_path / "v3", show_progress=False)
     stores = sorted((tmp_path / "datasets").glob("ministack-*"))
     assert [EpisodeStore(s).spec["teacher_version"] for s in stores] == ["v2", "v3"]
-    assert len(list((tmp_path / "datasets").glob("teacher-eval-*"))) == 2
+    assert len(list((tmp_path / "datasets").glob("teacher-eval-*"))) == 4  # each version, argmax and switch
 
 
 def test_a_users_teacher_keeps_its_data_in_the_run_directory(tmp_path):
@@ -297,7 +297,7 @@ def test_the_td_next_action_option_reaches_the_learner_and_round_trips(tmp_path)
         tiny(tmp_path, td_next_action="greedy")
 
 
-def test_an_environment_without_a_time_limit_is_refused_before_anything_is_collected(tmp_path):
+def test_an_environment_without_a_time_limit_is_refused_before_anything_is_collected_and_a_time_limit_fixes_it(tmp_path):
     from robotime.tasks.ministack.env import MiniStackEnv
     from robotime.teachers.scripted import ScriptedTeacher
 
@@ -319,6 +319,14 @@ def test_an_environment_without_a_time_limit_is_refused_before_anything_is_colle
         train(tiny(tmp_path, method="r-crr", budget=2), tmp_path / "run", env=Endless(),
               teacher=ScriptedTeacher("mastery"), show_progress=False)
     assert not list((tmp_path / "run").glob("offline/episode_*"))
+
+    from gymnasium.wrappers import TimeLimit
+
+    result = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "timed",
+                   env=TimeLimit(Endless(), max_episode_steps=30), teacher=ScriptedTeacher("mastery"),
+                   show_progress=False)
+    assert result["episodes_used"] == 2
+    assert len(EpisodeStore(tmp_path / "timed" / "offline").load(0)[0]["actions"]) <= 30
 
 
 class _Still:

@@ -1,8 +1,8 @@
 """The environment contract: what a run needs of an environment, checked on one reset and
 one step before anything is collected, so that no robot time goes into a run that would fail.
 
-- Episodes end: the environment has an ``episode_steps`` attribute or a registered
-  ``max_episode_steps`` (gymnasium's TimeLimit).
+- Episodes end: the environment has an ``episode_steps`` attribute, a ``TimeLimit``
+  wrapper or a registered ``max_episode_steps``.
 - Observations are a ``Dict`` of arrays; a plain ``Box`` is taken as one key, ``state``.
 - Actions are a ``Box`` of shape ``(5,)``: the arm x, y, z, yaw in [-1, 1], then the gripper
   class (0 open, 1 close).
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.wrappers import TransformObservation
+from gymnasium.wrappers import TimeLimit, TransformObservation
 
 from robotime.config import ConfigError
 from robotime.distributions import ACTION_DIMS
@@ -27,14 +27,24 @@ INFO_KEYS = {
 }
 
 
+def _time_limit(env: gym.Env) -> int | None:
+    """The ``max_episode_steps`` of a gymnasium ``TimeLimit`` among ``env``'s wrappers."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, TimeLimit):
+            return env._max_episode_steps
+        env = env.env
+    return None
+
+
 def episode_limit(env: gym.Env) -> int:
     """The most steps an episode of ``env`` can take: its ``episode_steps`` (robotime's
-    tasks) or its registered ``max_episode_steps`` (gymnasium's TimeLimit)."""
-    limit = getattr(env.unwrapped, "episode_steps", None) or (env.spec.max_episode_steps if env.spec else None)
+    tasks), a ``TimeLimit`` wrapper's, or its registered ``max_episode_steps``."""
+    limit = (getattr(env.unwrapped, "episode_steps", None) or _time_limit(env)
+             or (env.spec.max_episode_steps if env.spec else None))
     if not limit:
         raise ConfigError(f"cannot tell how long episodes of {env} last, so the student replay cannot be sized; "
                           "give the environment an 'episode_steps' attribute (the most steps an episode takes) "
-                          "or make it with gymnasium.make(..., max_episode_steps=...)")
+                          "or wrap it in gymnasium.wrappers.TimeLimit(env, max_episode_steps=...)")
     return int(limit)
 
 
