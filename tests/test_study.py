@@ -163,6 +163,9 @@ def test_gaps_to_the_best_method_are_paired_over_the_seeds_both_finished():
     assert rcrr["seeds"] == [0, 1] and rcrr["gap_mean"] == pytest.approx(-0.2)
     assert rcrr["gap_se"] == pytest.approx(np.std([-0.1, -0.3], ddof=1) / np.sqrt(2))
     assert "-20.0 ± 10.0" in sweep_table(study, results)
+    one_seed = [result("crr", 0, 0.5), result("r-crr", 0, 0.4)]  # a paired gap from one seed has no spread
+    assert gaps_to_best(study, one_seed)["r-crr budget=300"]["gap_se"] is None
+    assert "-10.0 (1 seed)" in sweep_table(study, one_seed)
 
 
 def test_the_switch_gripper_block_ranks_the_methods_on_its_own_success():

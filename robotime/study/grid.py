@@ -235,8 +235,10 @@ def sweep_table(study: dict, results: list[dict]) -> str:
     def gap(gaps: dict[str, dict]) -> Callable[[str, Any], str | None]:
         def cell(method: str, v: Any) -> str | None:
             g = gaps.get(f"{method} {param}={v}")
-            return None if g is None else "best" if g["best"] == method else \
-                f"{100 * g['gap_mean']:+.1f} ± {100 * g['gap_se']:.1f}"
+            if g is None or g["best"] == method:
+                return None if g is None else "best"
+            spread = "(1 seed)" if g["gap_se"] is None else f"± {100 * g['gap_se']:.1f}"
+            return f"{100 * g['gap_mean']:+.1f} {spread}"
         return cell
 
     rows = [f"{'method':14s}" + "".join(f"{param}={v}".rjust(w) for v, w in zip(values, widths))]
@@ -263,8 +265,8 @@ def sweep_table(study: dict, results: list[dict]) -> str:
 def gaps_to_best(study: dict, results: list[dict], field: str = "final_success") -> dict[str, dict]:
     """At each swept value, every method's success (``field``) minus the best method's
     (the highest mean), paired over the seeds both finished: the mean difference and its
-    standard error (sd / sqrt(seeds)), keyed ``"<method> <param>=<value>"``. Runs that
-    lack ``field`` (older results) are left out."""
+    standard error (sd / sqrt(seeds); None from one seed), keyed ``"<method> <param>=<value>"``.
+    Runs that lack ``field`` (older results) are left out."""
     by = {(r["method"], r["value"], r["seed"]): r[field] for r in results if r.get(field) is not None}
     means: dict[tuple[str, Any], list[float]] = {}
     for (m, v, _), x in by.items():
@@ -280,7 +282,7 @@ def gaps_to_best(study: dict, results: list[dict], field: str = "final_success")
             diff = [by[(m, v, s)] - by[(best, v, s)] for s in seeds]
             mean, sd = mean_and_spread(diff)
             gaps[f"{m} {study['param']}={v}"] = {"best": best, "seeds": seeds, "gap_mean": mean,
-                                                 "gap_se": sd / len(diff) ** 0.5}
+                                                 "gap_se": sd / len(diff) ** 0.5 if len(diff) > 1 else None}
     return gaps
 
 
