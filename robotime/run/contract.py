@@ -42,7 +42,7 @@ def episode_limit(env: gym.Env) -> int:
     limit = (getattr(env.unwrapped, "episode_steps", None) or _time_limit(env)
              or (env.spec.max_episode_steps if env.spec else None))
     if not limit:
-        raise ConfigError(f"cannot tell how long episodes of {env} last, so the student replay cannot be sized; "
+        raise ConfigError(f"cannot tell how long episodes of {env.unwrapped} last, so the student replay cannot be sized; "
                           "give the environment an 'episode_steps' attribute (the most steps an episode takes) "
                           "or wrap it in gymnasium.wrappers.TimeLimit(env, max_episode_steps=...)")
     return int(limit)
