@@ -11,6 +11,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from robotime.config import TrainingDiverged
+
 
 TEACHER_HELP = ("mastery, generalization, generalist (ministack's learned one), or the path of a policy file "
                 "(robotime export-policy) or trained run directory")
@@ -393,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as err:  # ConfigError and StoreError are ValueErrors
+    except (ValueError, FileNotFoundError, TrainingDiverged) as err:  # ConfigError and StoreError are ValueErrors
         print(f"robotime {args.command}: error: {err}", file=sys.stderr)
         return 2
 

@@ -17,6 +17,10 @@ class ConfigError(ValueError):
     """A run configuration that cannot work; the message names the field and the fix."""
 
 
+class TrainingDiverged(RuntimeError):
+    """A loss or a parameter became NaN or infinite: the run stops before it checkpoints it."""
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """One run of one method on one task/triplet/teacher under a budget of episodes.

@@ -386,3 +386,38 @@ def test_an_environment_that_breaks_the_contract_is_refused_before_anything_is_c
         train(tiny(tmp_path, method="r-crr", budget=2), tmp_path / "run", env=Broken(), teacher=_Still(),
               show_progress=False)
     assert not list((tmp_path / "run").glob("offline/episode_*"))
+
+
+def test_a_loss_that_turns_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    import jax
+
+    from robotime.config import TrainingDiverged
+
+    make_learner = Run._learner
+
+    def poisoned_learner(self):
+        learner = make_learner(self)
+        update = learner.update
+
+        def update_that_diverges(state, batch, key):  # from step 300 on, as a learning rate far too high would
+            state, metrics = update(state, batch, key)
+            if int(state.step) >= 300:
+                state = state._replace(actor_params=jax.tree_util.tree_map(lambda x: x * np.nan, state.actor_params))
+                metrics = {**metrics, "critic_loss": np.float32(np.inf)}
+            return state, metrics
+
+        learner.update = update_that_diverges
+        return learner
+
+    monkeypatch.setattr(Run, "_learner", poisoned_learner)
+    config = tiny(tmp_path, method="crr", budget=2, offline_fraction=1.0, offline_updates=600, offline_eval_every=200)
+    with pytest.raises(TrainingDiverged, match=r"critic_loss.*actor parameters.* not finite .* at gradient step 400.*step 200"):
+        train(config, tmp_path / "run", show_progress=False)
+    monkeypatch.undo()
+    _, learner, state = load_trained(tmp_path / "run")
+    assert int(state.step) == 200 and all(np.isfinite(x).all() for x in jax.tree_util.tree_leaves(state.actor_params))
+    events = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    diverged = [e for e in events if e["kind"] == "diverged"]
+    assert len(diverged) == 1 and diverged[0]["gradient_steps"] == 400
+    assert {"critic_loss", "actor parameters"} <= set(diverged[0]["non_finite"])
+    assert not (tmp_path / "run" / "result.json").exists()

@@ -38,7 +38,7 @@ from robotime.agents.learner import Learner, LearnerConfig, LearnerState
 from robotime.agents.methods import Method
 from robotime.agents.mpo import MpoConfig
 from robotime.agents.networks import NetworkConfig
-from robotime.config import ConfigError, RunConfig
+from robotime.config import ConfigError, RunConfig, TrainingDiverged
 from robotime.data.episodes import EpisodeStore, episode_success
 from robotime.data.normalization import ObsNormalizer
 from robotime.data.replay import MixedSampler, Replay
@@ -55,10 +55,21 @@ from robotime.teachers.base import Teacher, batch_obs, check_teacher
 from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
 
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
+REPORT_EVERY = 200  # gradient steps between training reports (metrics.jsonl) and divergence checks
 ACTING_RULES = {"mode": "argmax", "switch": "switch"}  # deterministic ways to act: their gripper rule
 
 
 PREVIOUS_ACTION = "previous_action"
+
+
+def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
+    """The names of the losses and statistics in ``metrics``, and of the networks of ``state``
+    (actor, critic), that hold a NaN or an infinity."""
+    bad = [k for k, v in metrics.items() if not np.all(np.isfinite(np.asarray(v)))]
+    for name, params in (("actor parameters", state.actor_params), ("critic parameters", state.critic_params)):
+        if params is not None and not all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(params)):
+            bad.append(name)
+    return bad
 
 
 def student_keys(space: gym.spaces.Dict, obs_mode: str, previous_action: str = "none") -> tuple[str, ...]:
@@ -263,7 +274,7 @@ class Run:
         sampler = MixedSampler(offline, online, self._batch_fraction(learner))
         writer = SummaryWriter(str(self.out / "tb"))
         metrics_file = (self.out / "metrics.jsonl").open("a")
-        recorder = _Recorder(metrics_file, writer, start)
+        recorder = self._recorder = _Recorder(metrics_file, writer, start)
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
                         "gradient_steps": progress.gradient_steps})
 
@@ -276,8 +287,10 @@ class Run:
                 batch = {**batch, "obs": self._student_obs(batch["obs"]), "next_obs": self._student_obs(batch["next_obs"])}
                 state, metrics = learner.update(state, batch, jax.random.PRNGKey(c.seed * 7919 + progress.gradient_steps))
                 progress.gradient_steps += 1
-                if progress.gradient_steps % 200 == 0:
-                    recorder.train(progress.gradient_steps, n_used(), jax.device_get(metrics))
+                if progress.gradient_steps % REPORT_EVERY == 0:
+                    metrics = jax.device_get(metrics)
+                    self._stop_if_diverged(progress.gradient_steps, metrics, state)
+                    recorder.train(progress.gradient_steps, n_used(), metrics)
                     bar.update(bar_task, description=describe())
 
         def n_used() -> int:
@@ -356,11 +369,27 @@ class Run:
         writer.close()
         return result
 
+    def _stop_if_diverged(self, step: int, metrics: dict[str, Any], state: LearnerState) -> None:
+        """Stop the run, keeping the last checkpoint (every one written was checked here
+        first), when a loss or the parameters at gradient step ``step`` are not finite."""
+        bad = non_finite(metrics, state)
+        if not bad:
+            return
+        last = json.loads((self.out / PROGRESS).read_text())["gradient_steps"] if (self.out / PROGRESS).exists() else 0
+        self._recorder.event({"kind": "diverged", "gradient_steps": step, "non_finite": bad})
+        raise TrainingDiverged(
+            f"training diverged: {', '.join(bad)} not finite (NaN or inf) at gradient step {step} (checked every "
+            f"{REPORT_EVERY} steps and before each checkpoint); the run stopped. "
+            f"Its episodes are kept, and {self.out / CHECKPOINT} holds the last good learner state (step {last}); "
+            "the losses before it are in metrics.jsonl. Lower the learning rates or check the rewards and "
+            "observations for infinities, then train into a new --out")
+
     def _batch_fraction(self, learner: Learner):
         schedule_steps = learner.config.schedule_steps
         return lambda step: self.method.offline_fraction(step / schedule_steps)
 
     def _checkpoint(self, learner: Learner, state: LearnerState, progress: _Progress) -> None:
+        self._stop_if_diverged(progress.gradient_steps, {}, state)
         tmp = self.out / (CHECKPOINT + ".tmp")
         tmp.write_bytes(learner.state_to_bytes(state))
         os.replace(tmp, self.out / CHECKPOINT)
