@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import gymnasium as gym
 import numpy as np
 
+from robotime.processes import worker_pool
 from robotime.progress import progress_bar
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
@@ -102,9 +101,7 @@ def outcomes_in_parallel(factory: Callable[[], tuple[gym.Env, Policy]], reset_se
     seed, in seed order, from ``workers`` processes that each build their environment
     and policy once with ``factory`` (a picklable callable, e.g. a ``functools.partial``
     of a module-level function)."""
-    # spawn, not fork: a forked child inherits the parent's EGL context and JAX runtime and hangs
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
-                             initargs=(factory,)) as pool:
+    with worker_pool(workers, _init_worker, (factory,)) as pool:
         yield from pool.map(_worker_episode, reset_seeds)
 
 

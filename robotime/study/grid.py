@@ -10,11 +10,6 @@ computed from the stored results alone (``robotime report``), never from memory.
 from __future__ import annotations
 
 import json
-import multiprocessing
-import os
-import threading
-import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -22,6 +17,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from robotime.config import ConfigError, RunConfig
+from robotime.processes import worker_pool
 from robotime.study.report import load_result, mean_and_spread
 
 SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "updates_per_step",
@@ -107,19 +103,6 @@ def collect_datasets(configs: Iterable[RunConfig]) -> None:
                                  obs_mode=c.obs_mode, image_size=c.image_size)
 
 
-def _exit_with_parent(parent: int) -> None:
-    """Pool initializer: end this worker as soon as the study process that started it is
-    gone, so that a killed study leaves no run writing into its directories (a restarted
-    study would otherwise train the same point twice at once)."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
 def _train_quietly(config: RunConfig, out: str) -> dict:
     from robotime.run.loop import train
 
@@ -138,9 +121,8 @@ def run_points(points: Sequence[GridPoint], workers: int = 1,
             results[i] = load_result(p.out)
         else:
             todo.append(i)
-    if todo:  # spawn, not fork: a forked child inherits the parent's EGL context and JAX runtime and hangs
-        with ProcessPoolExecutor(max(1, workers), mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
+    if todo:
+        with worker_pool(workers) as pool:
             futures = {i: pool.submit(_train_quietly, points[i].config, str(points[i].out)) for i in todo}
             for i, fut in futures.items():
                 results[i] = fut.result()
