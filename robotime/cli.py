@@ -18,6 +18,18 @@ TEACHER_HELP = ("mastery, generalization, generalist (ministack's learned one), 
                 "(robotime export-policy) or trained run directory")
 
 
+def _layer_sizes(text: str) -> tuple[int, ...]:
+    """``--hidden 256,256``: positive integers separated by commas."""
+    try:
+        sizes = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        sizes = ()
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a list of layer sizes: give positive integers separated "
+                                         "by commas, e.g. 256,256")
+    return sizes
+
+
 def _add_task_args(p: argparse.ArgumentParser, triplet_all: bool = False) -> None:
     p.add_argument("--task", default="ministack", help="task name (default: ministack)")
     p.add_argument("--triplet", default="1", help="object triplet: 1-5, train, heldout" + (", or all" if triplet_all else ""))
@@ -277,6 +289,18 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _upgrade_config(args: argparse.Namespace) -> int:
+    from robotime.config import upgrade_config_file
+
+    files = [f for p in map(Path, args.paths) for f in (sorted(p.rglob("config.json")) if p.is_dir() else [p])]
+    if not files:
+        raise FileNotFoundError(f"no config.json under {' '.join(args.paths)}")
+    for f in files:
+        added = upgrade_config_file(f)
+        print(f"{f}: " + (", ".join(f"{k}={v!r}" for k, v in added.items()) if added else "nothing missing"), flush=True)
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from robotime.study.demo import run_demo
 
@@ -333,6 +357,11 @@ def build_parser() -> argparse.ArgumentParser:
                                         "runs made before it existed (their result.json)")
     p.add_argument("runs", nargs="+", help="finished run directories")
     p.set_defaults(func=_evaluate)
+
+    p = sub.add_parser("upgrade-config", help="rewrite run configs written by an older robotime in today's format, "
+                                              "each missing field set to what runs did before it existed")
+    p.add_argument("paths", nargs="+", help="config.json files, or directories to search for them (runs, studies)")
+    p.set_defaults(func=_upgrade_config)
 
     p = sub.add_parser("teacher-eval", help="success rate of a teacher per triplet, with 95 %% CIs")
     _add_task_args(p, triplet_all=True)

@@ -13,6 +13,20 @@ STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
 _KIND_WORDS = {int: "an integer", float: "a number", str: "a string", tuple: "a sequence of layer sizes"}
 
 
+CONFIG_FORMAT = 2  # format 1: the config.json files written before they carried a "format"
+
+# What a run did before each field existed, as that field's value, for the config.json files
+# written without it (robotime upgrade-config); every field added from now on needs an entry.
+# It is the field's default except where the default is not what ran before: MPO's std bound
+# and its initial multiplier were fixed at 1e-6 and 1000 before they became settings (444a051).
+BEFORE_FIELD: dict[str, Any] = {
+    "mpo_epsilon": 0.1, "mpo_epsilon_std": 1e-6, "mpo_init_alpha_std": 1000.0,
+    "mpo_epsilon_mean": 0.0025, "mpo_epsilon_gripper": 0.0025,
+    "critic_head": (128,),  # (256,) before 4edaba7 (2026-12-14 19:37); no stored run is that old
+    "warmup_updates": 0, "student_previous_action": "none", "td_next_action": "sampled",
+}
+
+
 class ConfigError(ValueError):
     """A run configuration that cannot work; the message names the field and the fix."""
 
@@ -213,19 +227,52 @@ class RunConfig:
         return self.budget - self.n_offline
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """Every field, and the ``format`` of the file it goes into."""
+        return {"format": CONFIG_FORMAT, **dataclasses.asdict(self)}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "RunConfig":
+    def from_dict(cls, data: dict[str, Any], source: str = "the config") -> "RunConfig":
+        """The config of ``to_dict``'s output. One that lacks fields (written before they
+        existed) is refused rather than completed with today's defaults, which may mean
+        another run; ``robotime upgrade-config`` writes them as that run had them."""
+        data = dict(data)
+        version = data.pop("format", 1)
+        if not isinstance(version, int) or version > CONFIG_FORMAT:
+            raise ConfigError(f"{source} has config format {version!r}; this robotime reads formats up to "
+                              f"{CONFIG_FORMAT}: upgrade robotime to read it")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ConfigError(f"unknown RunConfig fields {unknown}; known fields: {sorted(known)}")
+            raise ConfigError(f"unknown RunConfig fields {unknown} in {source}; known fields: {sorted(known)}")
+        missing = sorted(known - set(data))
+        if missing:
+            raise ConfigError(f"{source} was written by an older robotime and lacks the fields {missing}; today's "
+                              "defaults could change what the run was, so it is not read. 'robotime upgrade-config "
+                              "PATH' writes them with the values runs had before they existed")
         return cls(**data)
 
     @classmethod
     def load(cls, path: str | Path) -> "RunConfig":
-        try:
-            return cls.from_dict(json.loads(Path(path).read_text()))
-        except json.JSONDecodeError as err:
-            raise ConfigError(f"{path} is not valid JSON ({err}); delete it or fix it by hand") from err
+        return cls.from_dict(_read_config_file(path), source=str(path))
+
+
+def _read_config_file(path: str | Path) -> dict[str, Any]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise ConfigError(f"{path} is not valid JSON ({err}); delete it or fix it by hand") from err
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} holds {type(data).__name__}, not a RunConfig's fields; delete it or fix it by hand")
+    return data
+
+
+def upgrade_config_file(path: str | Path) -> dict[str, Any]:
+    """Rewrite an older ``config.json`` in today's format, each field it lacks set to
+    ``BEFORE_FIELD``'s value, what runs did before the field existed; returns the fields added."""
+    data = _read_config_file(path)
+    added = {k: v for k, v in BEFORE_FIELD.items() if k not in data}
+    config = RunConfig.from_dict({**data, **added}, source=str(path))
+    tmp = Path(str(path) + ".tmp")
+    tmp.write_text(json.dumps(config.to_dict(), indent=2))
+    tmp.replace(path)
+    return added
