@@ -418,6 +418,10 @@ def load_trained(out: str | Path, teacher: Teacher | None = None,
     on an environment or from a teacher of one's own (``train(..., env=..., teacher=...)``)
     needs them again."""
     out = Path(out)
+    absent = [n for n in ("config.json", CHECKPOINT, "normalizer.json") if not (out / n).exists()]
+    if absent:
+        raise ConfigError(f"{out} is not a trained run directory (it lacks {absent}): give a run that "
+                          "'robotime train' has checkpointed")
     run = Run(RunConfig.load(out / "config.json"), out, env=env, teacher=teacher, show_progress=False)
     learner = run._learner()
     state = learner.state_from_bytes((out / CHECKPOINT).read_bytes())

@@ -1,0 +1,154 @@
+"""docs/bad-inputs.md against the real messages: every row's input is tried here and must
+give the message the table shows ("…" stands for a part left out, such as a long list)."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import re
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from robotime.cli import main
+from robotime.config import RunConfig
+
+DOC = Path(__file__).parents[1] / "docs" / "bad-inputs.md"
+ROW = re.compile(r"^\| `([a-z0-9-]+)` \| (.*?) \| (.*?) \|$", re.M)
+
+
+def _error(make: Callable[[], object]) -> str:
+    try:
+        make()
+    except Exception as err:  # noqa: BLE001 - any error's message is what the user sees
+        return str(err)
+    raise AssertionError("no error")
+
+
+def _cli(*argv: str) -> str:
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            code = main(list(argv))
+        except SystemExit as exit_:  # argparse's own errors
+            code = exit_.code
+    assert code == 2
+    return err.getvalue().strip().splitlines()[-1]
+
+
+class _Env(gym.Env):
+    """A user's environment with one thing wrong at a time (the class attributes)."""
+
+    observation_space: gym.Space = gym.spaces.Box(-1, 1, (3,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (5,), np.float32)
+    info = {"success": False, "sparse_reward": 0.0, "shaped_reward": 0.0}
+
+    def reset(self, *, seed=None, options=None):
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        return self.observation_space.sample(), 0.0, False, False, dict(self.info)
+
+
+def _env(limit: int | None = 10, **wrong) -> gym.Env:
+    env = type("UserEnv", (_Env,), wrong)()
+    return gym.wrappers.TimeLimit(env, limit) if limit else env
+
+
+def _check(env: gym.Env) -> None:
+    from robotime.run.contract import check_env
+
+    check_env(env)
+
+
+def _config_file(data: dict) -> str:
+    Path("run").mkdir(exist_ok=True)
+    Path("run/config.json").write_text(json.dumps(data))
+    return _error(lambda: RunConfig.load("run/config.json"))
+
+
+def _older_config() -> str:
+    old = RunConfig().to_dict()
+    for field in ("format", "td_next_action"):
+        del old[field]
+    return _config_file(old)
+
+
+def _load_policy(path: str) -> str:
+    from robotime.policy import load_policy
+
+    return _error(lambda: load_policy(path))
+
+
+def _store(path: str) -> str:
+    from robotime.data.episodes import EpisodeStore
+
+    return _error(lambda: EpisodeStore(path))
+
+
+CASES: dict[str, Callable[[], str]] = {
+    "config-method": lambda: _error(lambda: RunConfig(method="sac")),
+    "config-budget-type": lambda: _error(lambda: RunConfig(budget="4")),
+    "config-hidden-type": lambda: _error(lambda: RunConfig(hidden="256,256")),
+    "config-budget-zero": lambda: _error(lambda: RunConfig(budget=0)),
+    "config-no-teacher-episodes": lambda: _error(lambda: RunConfig(method="r-crr", budget=1, offline_fraction=0.5)),
+    "config-offline-only": lambda: _error(lambda: RunConfig(method="bc", offline_fraction=0.5)),
+    "config-triplet": lambda: _error(lambda: RunConfig(triplet="9")),
+    "config-eta": lambda: _error(lambda: RunConfig(eta=0.0)),
+    "config-td-next-action": lambda: _error(lambda: RunConfig(td_next_action="greedy")),
+    "config-task": lambda: _error(lambda: RunConfig(task="nope")),
+    "config-teacher": lambda: _error(lambda: RunConfig(teacher="nobody")),
+    "config-obs-mode": lambda: _error(lambda: RunConfig(obs_mode="depth")),
+    "cli-budget": lambda: _cli("train", "--budget", "abc", "--out", "r"),
+    "cli-hidden": lambda: _cli("train", "--hidden", "a,b", "--out", "r"),
+    "cli-sweep": lambda: _cli("study", "--sweep", "colour", "--values", "1", "--methods", "bc", "--seeds", "0",
+                              "--out", "st"),
+    "cli-triplet": lambda: _cli("teacher-eval", "--teacher", "mastery", "--triplet", "7"),
+    "cli-collect-into-file": lambda: (Path("taken.json").write_text("{}"),
+                                      _cli("collect", "--teacher", "mastery", "--episodes", "1", "--out",
+                                           "taken.json"))[1],
+    "cli-report": lambda: _cli("report", "nowhere"),
+    "cli-evaluate": lambda: _cli("evaluate", "nowhere"),
+    "cli-audit": lambda: _cli("audit", "nowhere"),
+    "cli-export-policy": lambda: _cli("export-policy", "nowhere", "--out", "x.policy"),
+    "cli-export-minari": lambda: _cli("export-minari", "nowhere", "--out", "me/data-v0"),
+    "cli-import-minari": lambda: _cli("import-minari", "me/none-v0", "--out", "store"),
+    "cli-upgrade-config": lambda: (Path("empty").mkdir(), _cli("upgrade-config", "empty"))[1],
+    "env-no-time-limit": lambda: _error(lambda: _check(_env(limit=None))),
+    "env-action-space": lambda: _error(lambda: _check(_env(action_space=gym.spaces.Box(-1, 1, (3,), np.float32)))),
+    "env-observation-space": lambda: _error(lambda: _check(_env(observation_space=gym.spaces.Discrete(3)))),
+    "env-info-keys": lambda: _error(lambda: _check(_env(info={"success": False}))),
+    "api-load-policy-missing": lambda: _load_policy("nowhere"),
+    "api-load-policy-garbage": lambda: (Path("bad.policy").write_bytes(b"garbage"), _load_policy("bad.policy"))[1],
+    "file-store-missing": lambda: _store("nowhere"),
+    "file-config-json": lambda: (Path("run").mkdir(), Path("run/config.json").write_text("{"),
+                                 _error(lambda: RunConfig.load("run/config.json")))[2],
+    "file-config-older": _older_config,
+    "file-config-newer": lambda: _config_file({**RunConfig().to_dict(), "format": 99}),
+}
+
+
+def _rows() -> dict[str, str]:
+    return {case: message.replace("\\|", "|") for case, _, message in ROW.findall(DOC.read_text())}
+
+
+def test_the_table_has_every_case_once_and_at_least_twenty():
+    cases = [case for case, _, _ in ROW.findall(DOC.read_text())]
+    assert len(cases) == len(set(cases)) >= 20
+    assert set(cases) == set(CASES)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_the_message_is_the_one_the_table_shows(case, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    real = CASES[case]()
+    shown = _rows()[case].strip("`")
+    position = 0
+    for part in shown.split("…"):
+        found = real.find(part, position)
+        assert found >= 0, f"{case}: the table shows {shown!r}, robotime says {real!r}"
+        position = found + len(part)
