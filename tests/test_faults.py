@@ -1,0 +1,141 @@
+"""Faults in a run directory: each damaged file is a clear error naming the file and the fix,
+and once the fix is followed the run resumes to its exact budget with its episodes intact."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from robotime.config import ConfigError, RunConfig
+from robotime.data.episodes import StoreError
+from robotime.policy import load_policy
+from robotime.run.loop import train
+
+TINY = dict(method="r-crr", budget=4, offline_fraction=0.5, hidden=(32, 32), batch_size=16, num_samples=4,
+            offline_updates=10, updates_per_step=0.05, eval_episodes=2, eval_episodes_during=1, eval_every=4,
+            checkpoint_every=1)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> tuple[RunConfig, Path]:
+    root = tmp_path_factory.mktemp("faults")
+    config = RunConfig(**TINY, dataset_cache=str(root / "datasets"))
+    train(config, root / "run", show_progress=False)
+    return config, root / "run"
+
+
+def _killed_copy(finished: tuple[RunConfig, Path], tmp_path: Path) -> Path:
+    """A copy of the finished run as it was just before its final evaluation: no result.json."""
+    run = tmp_path / "run"
+    shutil.copytree(finished[1], run)
+    (run / "result.json").unlink()
+    return run
+
+
+def _truncate(path: Path) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def _online_bytes(run: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((run / "online").glob("episode_*.npz"))}
+
+
+@pytest.mark.parametrize("damaged, error, match, delete", [
+    ("checkpoint.msgpack", ConfigError, r"cannot resume from .*checkpoint\.msgpack.*delete .*checkpoint\.msgpack "
+     r"and .*progress\.json", ["checkpoint.msgpack", "progress.json"]),
+    ("progress.json", ConfigError, r"cannot resume from .*checkpoint\.msgpack.*delete", ["checkpoint.msgpack",
+                                                                                          "progress.json"]),
+    ("config.json", ConfigError, r"config\.json is not valid JSON.*delete it", ["config.json"]),
+])
+def test_a_damaged_run_file_is_named_and_the_run_resumes_once_it_is_deleted(finished, tmp_path, damaged, error,
+                                                                           match, delete):
+    config, _ = finished
+    run = _killed_copy(finished, tmp_path)
+    episodes = _online_bytes(run)
+    _truncate(run / damaged)
+    with pytest.raises(error, match=match):
+        train(config, run, show_progress=False)
+    for name in delete:
+        (run / name).unlink()
+    result = train(config, run, show_progress=False)
+    assert result["episodes_used"] == config.budget and _online_bytes(run) == episodes
+
+
+def test_a_damaged_student_episode_is_named_and_recollected_once_it_is_deleted(finished, tmp_path):
+    config, _ = finished
+    run = _killed_copy(finished, tmp_path)
+    episodes = _online_bytes(run)
+    damaged = sorted((run / "online").glob("episode_*.npz"))[-1]
+    _truncate(damaged)
+    with pytest.raises(StoreError, match=rf"{damaged.name} is corrupt or incomplete.*Delete this file"):
+        train(config, run, show_progress=False)
+    damaged.unlink()
+    result = train(config, run, show_progress=False)
+    assert result["episodes_used"] == config.budget and result["online_episodes"] == len(episodes)
+    again = _online_bytes(run)
+    assert set(again) == set(episodes) and all(again[n] == episodes[n] for n in episodes if n != damaged.name)
+
+
+def test_a_damaged_normaliser_is_named_when_the_policy_is_loaded(finished, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(finished[1], run)
+    (run / "normalizer.json").write_text("{")
+    with pytest.raises(ValueError, match=r"normalizer\.json is not a robotime observation normaliser"):
+        load_policy(run)
+
+
+def test_a_config_from_an_older_robotime_is_refused_until_upgraded_as_it_ran(finished, tmp_path, capsys):
+    import json
+
+    from robotime.cli import main
+
+    config, _ = finished
+    run = _killed_copy(finished, tmp_path)
+    old = json.loads((run / "config.json").read_text())
+    for field in ("format", "mpo_init_alpha_std", "td_next_action"):  # as written before these existed
+        del old[field]
+    (run / "config.json").write_text(json.dumps(old))
+    with pytest.raises(ConfigError, match=r"older robotime and lacks the fields \['mpo_init_alpha_std', "
+                                          r"'td_next_action'\].*robotime upgrade-config"):
+        train(config, run, show_progress=False)
+    assert main(["upgrade-config", str(tmp_path)]) == 0
+    assert "mpo_init_alpha_std=1000.0, td_next_action='sampled'" in capsys.readouterr().out
+    upgraded = RunConfig.load(run / "config.json")
+    assert upgraded.mpo_init_alpha_std == 1000.0  # what MPO ran with before the setting, not today's default
+    assert upgraded.mpo_init_alpha_std != RunConfig().mpo_init_alpha_std
+    newer = {**json.loads((run / "config.json").read_text()), "format": 99}
+    (run / "config.json").write_text(json.dumps(newer))
+    with pytest.raises(ConfigError, match="config format 99; this robotime reads formats up to 2"):
+        RunConfig.load(run / "config.json")
+
+
+def test_worker_pools_die_with_their_parent(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    parent = subprocess.Popen([sys.executable, "-c", (
+        "import os, time\n"
+        "from robotime.processes import worker_pool\n"
+        "with worker_pool(1) as pool:\n"
+        "    print(pool.submit(os.getpid).result(), flush=True)\n"
+        "    pool.submit(time.sleep, 600)\n"
+        "    time.sleep(600)\n")], stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline:
+        try:  # gone, or a zombie that its new parent has not reaped yet
+            if Path(f"/proc/{worker}/stat").read_text().split(")")[-1].split()[0] == "Z":
+                return
+        except FileNotFoundError:
+            return
+        time.sleep(0.2)
+    os.kill(worker, signal.SIGKILL)
+    pytest.fail(f"worker {worker} outlived its killed parent by 10 s")
