@@ -186,7 +186,7 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
             continue
         flag = "--" + f.name.replace("_", "-")
         if f.name in ("hidden", "critic_head"):
-            p.add_argument(flag, type=lambda v: tuple(int(x) for x in v.split(",")), help="layer sizes, e.g. 256,256")
+            p.add_argument(flag, type=_layer_sizes, help="layer sizes, e.g. 256,256")
         elif f.name == "teacher":
             p.add_argument(flag, help=TEACHER_HELP)
         elif f.name == "method":
