@@ -107,6 +107,30 @@ class _Progress:
     online_env_steps: int = 0  # environment steps of the student episodes so far
 
 
+@dataclass
+class _Session:
+    """What the phases of one run share once its data is on disk (``Run._open``)."""
+
+    learner: Learner
+    state: LearnerState
+    progress: _Progress
+    sampler: MixedSampler
+    offline_eps: list[dict]
+    online_eps: list[dict]
+    online: Replay  # the student replay B
+    online_store: EpisodeStore
+    running_stats: bool  # the normaliser follows the student episodes (no teacher data)
+    recorder: "_Recorder"
+    bar: Any = None
+    task: Any = None
+    last_eval: float | None = None
+
+    @property
+    def used(self) -> int:
+        """Episodes of the budget spent so far."""
+        return len(self.offline_eps) + len(self.online_eps)
+
+
 class Run:
     """One run's directory, data, learner and bookkeeping (see module docstring)."""
 
@@ -237,21 +261,44 @@ class Run:
 
     # -- the run ---------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        c, m = self.config, self.method
+        """The run's phases in order; each resumes from what its directory holds."""
         if (self.out / RESULT).exists():
             return json.loads((self.out / RESULT).read_text())
         start = time.time()
+        spec, limit = self._check_before_collecting()
+        s = self._open(spec, limit, self._teacher_episodes(spec), start)
+        with progress_bar(self.show_progress) as bar:
+            s.bar, s.task = bar, bar.add_task(self._describe(s), **self._progress_count(s))
+            self._offline_phase(s)
+            self._online_phase(s)
+            self._checkpoint(s)
+        return self._final_evaluation(s)
+
+    # -- the phases ------------------------------------------------------------------
+    def _check_before_collecting(self) -> tuple[dict[str, Any], int]:
+        """The teacher against the environment, and the episode length (an episode without
+        an end never finishes), before any robot time is spent; the teacher data's spec."""
+        c = self.config
         obs0, _ = self.env.reset(seed=c.seed)
         check_teacher(self.teacher, self.env, obs0)
-        limit = episode_limit(self.env)  # before any collection: an episode without an end never finishes
+        limit = episode_limit(self.env)
         version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
-        spec = dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version)
-        offline_eps = []
-        if c.n_offline:
-            store = collect_into_store(EpisodeStore(self._dataset_dir(), spec), self.env, self.teacher,
-                                       c.n_offline, c.seed, self.show_progress)
-            # The first n_offline slots: a store shared by concurrent runs may hold one more.
-            offline_eps = [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
+        return dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version), limit
+
+    def _teacher_episodes(self, spec: dict[str, Any]) -> list[dict]:
+        """The run's n_offline teacher episodes (data D), collected into the shared store as needed."""
+        c = self.config
+        if not c.n_offline:
+            return []
+        store = collect_into_store(EpisodeStore(self._dataset_dir(), spec), self.env, self.teacher,
+                                   c.n_offline, c.seed, self.show_progress)
+        # The first n_offline slots: a store shared by concurrent runs may hold one more.
+        return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
+
+    def _open(self, spec: dict[str, Any], limit: int, offline_eps: list[dict], start: float) -> _Session:
+        """The student episodes on disk, both replays, the normaliser, the learner at its last
+        checkpoint and the metrics files."""
+        c = self.config
         offline = Replay.from_episodes(offline_eps, offline=True) if offline_eps else Replay(2, offline=True)
         online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
         online_store.discard_partial()
@@ -263,93 +310,71 @@ class Run:
         online = Replay(max(2, c.n_online * (steps_per_episode + 1)), offline=False)
         for ep in online_eps:
             online.add_episode(ep)
-
         # Without teacher data the first student episodes are a near-random policy's, in which
         # the objects hardly move: statistics follow all student episodes instead of freezing there.
         running_stats = not offline_eps
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
         learner = self._learner()
         state, progress = self._restore(learner)
-        offline_phase = c.offline_updates if m.trains_offline_updates else c.warmup_updates
-        sampler = MixedSampler(offline, online, self._batch_fraction(learner))
-        writer = SummaryWriter(str(self.out / "tb"))
-        metrics_file = (self.out / "metrics.jsonl").open("a")
-        recorder = self._recorder = _Recorder(metrics_file, writer, start)
+        recorder = _Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
                         "gradient_steps": progress.gradient_steps})
+        return _Session(learner, state, progress, MixedSampler(offline, online, self._batch_fraction(learner)),
+                        offline_eps, online_eps, online, online_store, running_stats, recorder)
 
-        def train_until(target_steps: int, bar_task: Any, bar: Any) -> None:
-            nonlocal state
-            while progress.gradient_steps < target_steps:
-                rng = np.random.default_rng([c.seed, progress.gradient_steps])
-                batch = sampler.sample(rng, c.batch_size, c.n_step, c.discount, reward_key=m.reward_key,
-                                       step=progress.gradient_steps)
-                batch = {**batch, "obs": self._student_obs(batch["obs"]), "next_obs": self._student_obs(batch["next_obs"])}
-                state, metrics = learner.update(state, batch, jax.random.PRNGKey(c.seed * 7919 + progress.gradient_steps))
-                progress.gradient_steps += 1
-                if progress.gradient_steps % REPORT_EVERY == 0:
-                    metrics = jax.device_get(metrics)
-                    self._stop_if_diverged(progress.gradient_steps, metrics, state)
-                    recorder.train(progress.gradient_steps, n_used(), metrics)
-                    bar.update(bar_task, description=describe())
+    def _offline_phase(self, s: _Session) -> None:
+        """Gradient steps on D alone: all of an offline-only method's training, AWAC's first
+        phase, or a mixed method's warm-up; a checkpoint and an evaluation every
+        ``offline_eval_every`` steps."""
+        c = self.config
+        end = c.offline_updates if self.method.trains_offline_updates else c.warmup_updates
+        while s.progress.gradient_steps < end:
+            next_stop = (s.progress.gradient_steps // c.offline_eval_every + 1) * c.offline_eval_every
+            self._train_until(s, min(next_stop, end))
+            if self.method.offline_only:
+                s.bar.update(s.task, completed=s.progress.gradient_steps)
+            self._checkpoint(s)
+            if s.progress.gradient_steps < end:
+                self._evaluate_during(s)
 
-        def n_used() -> int:
-            return len(offline_eps) + len(online_eps)
+    def _online_phase(self, s: _Session) -> None:
+        """Student episodes until the budget is spent, each saved as it completes and followed
+        by the gradient steps it is owed; after a resume, first the steps owed for the
+        episodes on disk."""
+        c = self.config
+        offline_steps = c.offline_updates if self.method.trains_offline_updates else c.warmup_updates
+        s.progress.online_env_steps = sum(len(e["actions"]) for e in s.online_eps)
+        self._train_until(s, updates_due(s.progress.online_env_steps, c.updates_per_step, offline_steps))
+        while len(s.online_eps) < c.n_online:
+            slot = s.online_store.begin_episode({"policy": "student"})
+            actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(c.seed * 104_729 + slot))
+            ep = rollout(self.env, actor, self.teacher, seed=_online_seed(c.seed, slot))
+            s.online_store.append(ep, {"policy": "student", "seed": _online_seed(c.seed, slot),
+                                       "success": episode_success(ep), "gradient_steps": s.progress.gradient_steps},
+                                  slot=slot)
+            s.online_eps.append(ep)
+            s.online.add_episode(ep)
+            s.recorder.episode(s.progress.gradient_steps, s.used, ep)
+            if s.running_stats:
+                self._fit_normalizer(s.online_eps, refit=True)
+            s.progress.online_env_steps += len(ep["actions"])
+            self._train_until(s, updates_due(s.progress.online_env_steps, c.updates_per_step, offline_steps))
+            s.bar.update(s.task, completed=len(s.online_eps), description=self._describe(s))
+            if len(s.online_eps) % c.checkpoint_every == 0:
+                self._checkpoint(s)
+            if s.used % c.eval_every == 0 and len(s.online_eps) < c.n_online:
+                self._evaluate_during(s)
 
-        last_eval: dict[str, float] = {}
-
-        def describe() -> str:
-            student = (f" | student success (last 20) {np.mean([episode_success(e) for e in online_eps[-20:]]):.2f}"
-                       if online_eps else "")
-            ev = f" | eval {last_eval['success']:.2f}" if last_eval else ""
-            return f"{m.name}: episodes {n_used()}/{c.budget}{student}{ev} | grad steps {progress.gradient_steps}"
-
-        def do_eval(label: str) -> None:
-            result = self._evaluate(learner, state, c.eval_episodes_during, label)
-            last_eval.update(success=result.success)
-            recorder.eval(progress.gradient_steps, n_used(), len(online_eps), result)
-
-        with progress_bar(self.show_progress) as bar:
-            total = c.offline_updates if m.offline_only else c.n_online
-            done = progress.gradient_steps if m.offline_only else len(online_eps)
-            task = bar.add_task(describe(), total=total, completed=done)
-            while progress.gradient_steps < offline_phase:  # offline-only methods, AWAC's first phase, warm-up
-                next_stop = (progress.gradient_steps // c.offline_eval_every + 1) * c.offline_eval_every
-                train_until(min(next_stop, offline_phase), task, bar)
-                if m.offline_only:
-                    bar.update(task, completed=progress.gradient_steps)
-                self._checkpoint(learner, state, progress)
-                if progress.gradient_steps < offline_phase:
-                    do_eval("eval")
-            # Student episodes; after a resume, first the updates due for episodes on disk.
-            progress.online_env_steps = sum(len(e["actions"]) for e in online_eps)
-            train_until(updates_due(progress.online_env_steps, c.updates_per_step, offline_phase), task, bar)
-            while len(online_eps) < c.n_online:
-                slot = online_store.begin_episode({"policy": "student"})
-                actor = self._student_actor(learner, state, jax.random.PRNGKey(c.seed * 104_729 + slot))
-                ep = rollout(self.env, actor, self.teacher, seed=_online_seed(c.seed, slot))
-                online_store.append(ep, {"policy": "student", "seed": _online_seed(c.seed, slot),
-                                         "success": episode_success(ep), "gradient_steps": progress.gradient_steps},
-                                    slot=slot)
-                online_eps.append(ep)
-                online.add_episode(ep)
-                recorder.episode(progress.gradient_steps, n_used(), ep)
-                if running_stats:
-                    self._fit_normalizer(online_eps, refit=True)
-                progress.online_env_steps += len(ep["actions"])
-                train_until(updates_due(progress.online_env_steps, c.updates_per_step, offline_phase), task, bar)
-                bar.update(task, completed=len(online_eps), description=describe())
-                if len(online_eps) % c.checkpoint_every == 0:
-                    self._checkpoint(learner, state, progress)
-                if n_used() % c.eval_every == 0 and len(online_eps) < c.n_online:
-                    do_eval("eval")
-            self._checkpoint(learner, state, progress)
-
-        final = self._evaluate(learner, state, c.eval_episodes, "final eval")
-        recorder.eval(progress.gradient_steps, n_used(), len(online_eps), final)
-        sampled = self._evaluate(learner, state, c.eval_episodes, "final eval, sampled actions", acting="sampled")
-        switch = self._evaluate(learner, state, c.eval_episodes, "final eval, switch gripper", acting="switch")
+    def _final_evaluation(self, s: _Session) -> dict[str, Any]:
+        """The student's mode, sampled and switch-gripper policies and the teacher's, on the
+        same evaluation episodes; result.json."""
+        c, m = self.config, self.method
+        final = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval")
+        s.recorder.eval(s.progress.gradient_steps, s.used, len(s.online_eps), final)
+        sampled = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, sampled actions", acting="sampled")
+        switch = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, switch gripper", acting="switch")
         teacher, teacher_switch = self._teacher_success(), self._teacher_success("switch")
+        online_eps = s.online_eps
         result = {
             "method": m.name, "task": c.task, "triplet": c.triplet, "teacher": c.teacher,
             "obs_mode": c.obs_mode, "budget": c.budget, "offline_fraction": c.offline_fraction, "seed": c.seed,
@@ -358,25 +383,60 @@ class Run:
             "final_sampled_success": sampled.success, "final_sampled_ci95": list(sampled.ci95),
             "teacher_success": teacher.success, "teacher_ci95": list(teacher.ci95),
             **switch_fields(switch, teacher_switch),
-            "episodes_used": n_used(), "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
+            "episodes_used": s.used, "offline_episodes": len(s.offline_eps), "online_episodes": len(online_eps),
             "online_student_success": float(np.mean([episode_success(e) for e in online_eps])) if online_eps else None,
-            "gradient_steps": progress.gradient_steps, "updates_per_step": c.updates_per_step,
-            "wall_seconds": recorder.wall_seconds(),
+            "gradient_steps": s.progress.gradient_steps, "updates_per_step": c.updates_per_step,
+            "wall_seconds": s.recorder.wall_seconds(),
         }
         _write_json(self.out / RESULT, result)
-        recorder.event({"kind": "end", **result})
-        metrics_file.close()
-        writer.close()
+        s.recorder.event({"kind": "end", **result})
+        s.recorder.close()
         return result
 
-    def _stop_if_diverged(self, step: int, metrics: dict[str, Any], state: LearnerState) -> None:
+    # -- within the phases -----------------------------------------------------------
+    def _train_until(self, s: _Session, target_steps: int) -> None:
+        c, m = self.config, self.method
+        while s.progress.gradient_steps < target_steps:
+            rng = np.random.default_rng([c.seed, s.progress.gradient_steps])
+            batch = s.sampler.sample(rng, c.batch_size, c.n_step, c.discount, reward_key=m.reward_key,
+                                     step=s.progress.gradient_steps)
+            batch = {**batch, "obs": self._student_obs(batch["obs"]), "next_obs": self._student_obs(batch["next_obs"])}
+            s.state, metrics = s.learner.update(s.state, batch,
+                                                jax.random.PRNGKey(c.seed * 7919 + s.progress.gradient_steps))
+            s.progress.gradient_steps += 1
+            if s.progress.gradient_steps % REPORT_EVERY == 0:
+                metrics = jax.device_get(metrics)
+                self._stop_if_diverged(s, metrics)
+                s.recorder.train(s.progress.gradient_steps, s.used, metrics)
+                s.bar.update(s.task, description=self._describe(s))
+
+    def _progress_count(self, s: _Session) -> dict[str, int]:
+        """What the progress bar counts: an offline-only method's gradient steps, else student episodes."""
+        if self.method.offline_only:
+            return {"total": self.config.offline_updates, "completed": s.progress.gradient_steps}
+        return {"total": self.config.n_online, "completed": len(s.online_eps)}
+
+    def _describe(self, s: _Session) -> str:
+        student = (f" | student success (last 20) {np.mean([episode_success(e) for e in s.online_eps[-20:]]):.2f}"
+                   if s.online_eps else "")
+        ev = f" | eval {s.last_eval:.2f}" if s.last_eval is not None else ""
+        return f"{self.method.name}: episodes {s.used}/{self.config.budget}{student}{ev} | grad steps " \
+               f"{s.progress.gradient_steps}"
+
+    def _evaluate_during(self, s: _Session) -> None:
+        result = self._evaluate(s.learner, s.state, self.config.eval_episodes_during, "eval")
+        s.last_eval = result.success
+        s.recorder.eval(s.progress.gradient_steps, s.used, len(s.online_eps), result)
+
+    def _stop_if_diverged(self, s: _Session, metrics: dict[str, Any]) -> None:
         """Stop the run, keeping the last checkpoint (every one written was checked here
-        first), when a loss or the parameters at gradient step ``step`` are not finite."""
-        bad = non_finite(metrics, state)
+        first), when a loss or the parameters are not finite."""
+        bad = non_finite(metrics, s.state)
         if not bad:
             return
+        step = s.progress.gradient_steps
         last = json.loads((self.out / PROGRESS).read_text())["gradient_steps"] if (self.out / PROGRESS).exists() else 0
-        self._recorder.event({"kind": "diverged", "gradient_steps": step, "non_finite": bad})
+        s.recorder.event({"kind": "diverged", "gradient_steps": step, "non_finite": bad})
         raise TrainingDiverged(
             f"training diverged: {', '.join(bad)} not finite (NaN or inf) at gradient step {step} (checked every "
             f"{REPORT_EVERY} steps and before each checkpoint); the run stopped. "
@@ -388,12 +448,12 @@ class Run:
         schedule_steps = learner.config.schedule_steps
         return lambda step: self.method.offline_fraction(step / schedule_steps)
 
-    def _checkpoint(self, learner: Learner, state: LearnerState, progress: _Progress) -> None:
-        self._stop_if_diverged(progress.gradient_steps, {}, state)
+    def _checkpoint(self, s: _Session) -> None:
+        self._stop_if_diverged(s, {})
         tmp = self.out / (CHECKPOINT + ".tmp")
-        tmp.write_bytes(learner.state_to_bytes(state))
+        tmp.write_bytes(s.learner.state_to_bytes(s.state))
         os.replace(tmp, self.out / CHECKPOINT)
-        _write_json(self.out / PROGRESS, progress.__dict__)
+        _write_json(self.out / PROGRESS, s.progress.__dict__)
 
     def _restore(self, learner: Learner) -> tuple[LearnerState, _Progress]:
         path = self.out / CHECKPOINT
@@ -500,6 +560,10 @@ class _Recorder:
 
     def __init__(self, file: Any, writer: SummaryWriter, start: float):
         self.file, self.writer, self.start = file, writer, start
+
+    def close(self) -> None:
+        self.file.close()
+        self.writer.close()
 
     def wall_seconds(self) -> float:
         return time.time() - self.start
