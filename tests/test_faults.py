@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from robotime.config import ConfigError, RunConfig
-from robotime.data.episodes import StoreError
+from robotime.data.episodes import EpisodeStore, StoreError
 from robotime.policy import load_policy
 from robotime.run.loop import train
 
@@ -139,3 +139,65 @@ def test_worker_pools_die_with_their_parent(tmp_path):
         time.sleep(0.2)
     os.kill(worker, signal.SIGKILL)
     pytest.fail(f"worker {worker} outlived its killed parent by 10 s")
+
+
+def _files(directory: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(directory.glob("episode_*.npz"))}
+
+
+def _train_events(run: Path) -> list[dict]:
+    import json
+
+    path = run / "metrics.jsonl"
+    events = []
+    for line in path.read_text().splitlines() if path.exists() else []:
+        try:
+            events.append(json.loads(line))
+        except json.JSONDecodeError:  # the last line, half written
+            break
+    return events
+
+
+def test_a_run_killed_in_each_phase_in_turn_resumes_to_its_exact_budget_with_its_episodes_intact(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run, cache = tmp_path / "run", tmp_path / "datasets"
+    cmd = [sys.executable, "-m", "robotime.cli", "train", "--method", "r-crr", "--budget", "24", "--offline-fraction",
+           "0.5", "--warmup-updates", "1500", "--offline-eval-every", "500", "--updates-per-step", "0.05",
+           "--hidden", "32,32", "--batch-size", "16", "--num-samples", "4", "--eval-episodes", "20",
+           "--eval-episodes-during", "1", "--eval-every", "100", "--dataset-cache", str(cache), "--out", str(run),
+           "--quiet"]
+
+    def teacher_store() -> Path:
+        return next(cache.glob("ministack-*"), tmp_path / "none")
+
+    phases = {  # when each kill comes: a point inside the phase, seen from outside the process
+        "teacher collection": lambda: len(_files(teacher_store())) >= 3,
+        "warm-up updates": lambda: any(e["kind"] == "train" and e["gradient_steps"] >= 700 for e in _train_events(run)),
+        "student episodes": lambda: len(_files(run / "online")) >= 3,
+        "final evaluation": lambda: any(e["kind"] == "eval" and e["gradient_steps"] > 1500 for e in _train_events(run)),
+    }
+    kept: dict[str, bytes] = {}
+    for phase, reached in phases.items():
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 180
+        while not reached() and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        assert reached() and not (run / "result.json").exists(), f"the run was not killed in its {phase}"
+        kept |= {f"teacher/{n}": b for n, b in _files(teacher_store()).items()}
+        kept |= {f"student/{n}": b for n, b in _files(run / "online").items()}
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    result = json.loads((run / "result.json").read_text())
+    assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (24, 12, 12)
+    after = {f"teacher/{n}": b for n, b in _files(teacher_store()).items()}
+    after |= {f"student/{n}": b for n, b in _files(run / "online").items()}
+    assert all(after[n] == data for n, data in kept.items())  # every episode stored before a kill, as it was
+    seeds = [meta["seed"] for _, meta in EpisodeStore(run / "online").episodes()]
+    assert len(set(seeds)) == 12  # none collected twice
