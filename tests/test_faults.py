@@ -87,6 +87,23 @@ def test_a_damaged_normaliser_is_named_when_the_policy_is_loaded(finished, tmp_p
         load_policy(run)
 
 
+FORMAT_1_FIELDS = {  # what every config.json has held since the run loop first wrote one
+    "actor_lr", "batch_size", "beta", "budget", "checkpoint_every", "critic_lr", "dataset_cache", "discount", "eta",
+    "eval_episodes", "eval_episodes_during", "eval_every", "hidden", "image_size", "method", "n_step", "num_samples",
+    "obs_mode", "offline_batch_fraction", "offline_eval_every", "offline_fraction", "offline_updates", "seed", "task",
+    "teacher", "triplet", "updates_per_step"}
+
+
+def test_every_field_added_since_the_first_configs_says_what_ran_before_it():
+    import dataclasses
+
+    from robotime.config import BEFORE_FIELD
+
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    assert fields - set(BEFORE_FIELD) == FORMAT_1_FIELDS, "a new RunConfig field needs its entry in BEFORE_FIELD"
+    assert set(BEFORE_FIELD) <= fields
+
+
 def test_a_config_from_an_older_robotime_is_refused_until_upgraded_as_it_ran(finished, tmp_path, capsys):
     import json
 
