@@ -103,6 +103,7 @@ CASES: dict[str, Callable[[], str]] = {
     "config-task": lambda: _error(lambda: RunConfig(task="nope")),
     "config-teacher": lambda: _error(lambda: RunConfig(teacher="nobody")),
     "config-obs-mode": lambda: _error(lambda: RunConfig(obs_mode="depth")),
+    "config-teacher-path": lambda: _error(lambda: RunConfig(teacher="runs/missing.policy")),
     "cli-budget": lambda: _cli("train", "--budget", "abc", "--out", "r"),
     "cli-hidden": lambda: _cli("train", "--hidden", "a,b", "--out", "r"),
     "cli-sweep": lambda: _cli("study", "--sweep", "colour", "--values", "1", "--methods", "bc", "--seeds", "0",

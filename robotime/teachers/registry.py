@@ -33,6 +33,9 @@ def check_teacher_name(task: str, teacher: str) -> None:
         raise ValueError(f"the generalist teacher is ministack's; on {task} choose mastery or generalization, "
                          "or give a policy file trained on it")
     if teacher not in TEACHER_NAMES and not Path(teacher).exists():
+        if "/" in teacher or Path(teacher).suffix:  # meant as a path
+            raise ValueError(f"no policy file or run directory at {teacher}: give the path of a file that 'robotime "
+                             f"export-policy' wrote or of a trained run directory, or a teacher name {TEACHER_NAMES}")
         raise ValueError(f"unknown teacher {teacher!r}: choose one of {TEACHER_NAMES}, or give the path of a policy "
                          "file ('robotime export-policy') or of a trained run directory")
 
