@@ -179,24 +179,25 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
     """One option per RunConfig field (``--offline-fraction`` for ``offline_fraction``)."""
     import dataclasses
 
-    from robotime.config import RunConfig
+    from robotime.config import FIELD_GROUPS, RunConfig
 
-    for f in dataclasses.fields(RunConfig):
-        if f.name in skip:
-            continue
-        flag = "--" + f.name.replace("_", "-")
-        if f.name in ("hidden", "critic_head"):
-            p.add_argument(flag, type=_layer_sizes, help="layer sizes, e.g. 256,256")
-        elif f.name == "teacher":
-            p.add_argument(flag, help=TEACHER_HELP)
-        elif f.name == "method":
-            from robotime.agents.methods import METHODS
+    fields = {f.name: f for f in dataclasses.fields(RunConfig)}
+    for title, names in FIELD_GROUPS.items():
+        group = p.add_argument_group(title)
+        for f in (fields[n] for n in names if n not in skip):
+            flag = "--" + f.name.replace("_", "-")
+            if f.name in ("hidden", "critic_head"):
+                group.add_argument(flag, type=_layer_sizes, help="layer sizes, e.g. 256,256")
+            elif f.name == "teacher":
+                group.add_argument(flag, help=TEACHER_HELP)
+            elif f.name == "method":
+                from robotime.agents.methods import METHODS
 
-            p.add_argument(flag, help=f"one of {', '.join(sorted(METHODS))} (default {f.default})")
-        elif f.name == "beta":
-            p.add_argument(flag, type=float, help="teacher share of the prior mixture (default: the method's)")
-        else:
-            p.add_argument(flag, type=type(f.default), help=f"default {f.default}")
+                group.add_argument(flag, help=f"one of {', '.join(sorted(METHODS))} (default {f.default})")
+            elif f.name == "beta":
+                group.add_argument(flag, type=float, help="teacher share of the prior mixture (default: the method's)")
+            else:
+                group.add_argument(flag, type=type(f.default), help=f"default {f.default}")
 
 
 def _given_config_fields(args: argparse.Namespace) -> dict:

@@ -27,6 +27,21 @@ BEFORE_FIELD: dict[str, Any] = {
 }
 
 
+# RunConfig's fields by what they set, in their order there: the sections of its docstring
+# and of `robotime train --help`.
+FIELD_GROUPS: dict[str, tuple[str, ...]] = {
+    "the run": ("task", "triplet", "teacher", "method", "budget", "offline_fraction", "seed", "obs_mode",
+                "image_size"),
+    "the learner": ("batch_size", "updates_per_step", "offline_updates", "warmup_updates", "offline_batch_fraction",
+                    "beta", "eta", "num_samples", "actor_lr", "student_previous_action", "hidden"),
+    "the critic": ("discount", "n_step", "critic_lr", "td_next_action", "critic_head"),
+    "MPO and R-MPO": ("mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std",
+                      "mpo_init_alpha_std"),
+    "evaluation and bookkeeping": ("eval_every", "offline_eval_every", "eval_episodes_during", "eval_episodes",
+                                   "checkpoint_every", "dataset_cache"),
+}
+
+
 class ConfigError(ValueError):
     """A run configuration that cannot work; the message names the field and the fix."""
 
@@ -37,12 +52,16 @@ class TrainingDiverged(RuntimeError):
 
 @dataclass(frozen=True)
 class RunConfig:
-    """One run of one method on one task/triplet/teacher under a budget of episodes.
+    """One run of one method on one task/triplet/teacher under a budget of episodes. The
+    fields come in the groups of ``FIELD_GROUPS`` (the sections of ``robotime train --help``).
 
+    The run
     teacher           a teacher name (mastery, generalization; on ministack also the learned
                       generalist) or the path of a policy file or trained run directory
     budget            N: episodes of robot time, offline (teacher) and online (student)
     offline_fraction  p: n_offline = round(p·N) teacher episodes, the rest online
+
+    The learner
     updates_per_step  gradient steps per environment step of the student (paper: 0.2)
     offline_updates   gradient steps of offline-only methods (BC, CRR) and of AWAC's
                       offline phase (the paper: 1M for offline methods, 500k for AWAC)
@@ -53,35 +72,42 @@ class RunConfig:
     beta              prior mixture weight of the teacher (None: the method's default)
     eta               temperature of the exponential weights (KL-constrained methods,
                       MPO and R-MPO, learn theirs from the KL bound instead)
-    mpo_epsilon       MPO / R-MPO: KL bound of the E-step (DeepMind's default 0.1)
-    mpo_epsilon_mean  MPO / R-MPO: per-dimension KL bound of the arm mean's trust region to
-                      the target policy (DeepMind's default 0.0025)
-    mpo_epsilon_gripper  MPO / R-MPO: KL bound of the gripper's trust region (0.0025)
-    mpo_epsilon_std   MPO / R-MPO: per-dimension KL bound of the std's trust region to the
-                      target policy (DeepMind's default 1e-6; see below)
-    mpo_init_alpha_std  MPO / R-MPO: initial Lagrange multiplier of that bound (DeepMind's
-                      default 1000). The multiplier learns by Adam at the dual learning rate
-                      1e-2, so it falls by about 0.01 per update: from 1000 it is still
-                      above 850 after 15,000 updates and pins the std at its initial 0.5
-                      whatever the bound. DeepMind's values are made for runs of 10^6
-                      updates. With 10 and 1e-3 the std follows the E-step: in R-MPO on
-                      ministack it fell from 0.5 to 0.29 in 15,000 updates (0.35 with 1e-4).
     student_previous_action  what of its previous action the student observes: "none"
                       (against the copycat problem: a student imitating a smooth teacher
                       learns to repeat its last action), "gripper" (only its last component,
                       the gripper command, which the teacher's close decision reads), "all"
                       (the whole vector)
+    hidden            layer sizes of each network's observation MLP
+
+    The critic
     td_next_action    the next action of the critic's TD target: "sampled" from the policy (the
                       paper's; the critic values the sampled policy) or its "mode" (the
                       critic values the deterministic policy that is evaluated; CRR's
                       advantage baseline is then Q at the mode)
-    hidden            layer sizes of each network's observation MLP
     critic_head       layer sizes of the critic's action-dependent head, after the
                       observation MLP (the action enters at its first layer)
+
+    MPO and R-MPO
+    mpo_epsilon       KL bound of the E-step (DeepMind's default 0.1)
+    mpo_epsilon_mean  per-dimension KL bound of the arm mean's trust region to the target
+                      policy (DeepMind's default 0.0025)
+    mpo_epsilon_gripper  KL bound of the gripper's trust region (0.0025)
+    mpo_epsilon_std   per-dimension KL bound of the std's trust region to the target policy
+                      (DeepMind's default 1e-6; see below)
+    mpo_init_alpha_std  initial Lagrange multiplier of that bound (DeepMind's default 1000).
+                      The multiplier learns by Adam at the dual learning rate 1e-2, so it
+                      falls by about 0.01 per update: from 1000 it is still above 850 after
+                      15,000 updates and pins the std at its initial 0.5 whatever the bound.
+                      DeepMind's values are made for runs of 10^6 updates. With 10 and 1e-3
+                      the std follows the E-step: in R-MPO on ministack it fell from 0.5 to
+                      0.29 in 15,000 updates (0.35 with 1e-4).
+
+    Evaluation and bookkeeping
     eval_every        evaluate every this many episodes used (and every
                       ``offline_eval_every`` gradient steps for offline-only methods)
     """
 
+    # the run
     task: str = "ministack"
     triplet: str = "1"
     teacher: str = "generalization"
@@ -91,6 +117,7 @@ class RunConfig:
     seed: int = 0
     obs_mode: str = "state"
     image_size: int = 64
+    # the learner
     batch_size: int = 64
     updates_per_step: float = 1.0
     offline_updates: int = 20_000
@@ -98,20 +125,23 @@ class RunConfig:
     offline_batch_fraction: float = 0.5
     beta: float | None = None
     eta: float = 1.0
+    num_samples: int = 20
+    actor_lr: float = 3e-4
+    student_previous_action: str = "none"
+    hidden: tuple[int, ...] = (256, 256)
+    # the critic
+    discount: float = 0.99
+    n_step: int = 5
+    critic_lr: float = 3e-4
+    td_next_action: str = "sampled"
+    critic_head: tuple[int, ...] = (128,)
+    # MPO and R-MPO
     mpo_epsilon: float = 0.1
     mpo_epsilon_mean: float = 0.0025
     mpo_epsilon_gripper: float = 0.0025
     mpo_epsilon_std: float = 1e-3
     mpo_init_alpha_std: float = 10.0
-    num_samples: int = 20
-    discount: float = 0.99
-    n_step: int = 5
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    student_previous_action: str = "none"
-    td_next_action: str = "sampled"
-    hidden: tuple[int, ...] = (256, 256)
-    critic_head: tuple[int, ...] = (128,)
+    # evaluation and bookkeeping
     eval_every: int = 50
     offline_eval_every: int = 5_000
     eval_episodes_during: int = 20

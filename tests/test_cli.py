@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from robotime.cli import main
 from robotime.data.episodes import EpisodeStore
@@ -140,3 +141,21 @@ def test_render_works_headless_without_mujoco_gl_and_exits_cleanly(tmp_path):
                           env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert out.stat().st_size > 0 and "Exception ignored" not in done.stderr
+
+
+def test_train_help_shows_every_run_setting_once_in_its_group(capsys):
+    import dataclasses
+
+    from robotime.config import FIELD_GROUPS, RunConfig
+
+    names = [f.name for f in dataclasses.fields(RunConfig)]
+    assert [n for group in FIELD_GROUPS.values() for n in group] == names  # each field once, in the groups' order
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = capsys.readouterr().out
+    sections = [text.index(f"\n{title}:\n") for title in FIELD_GROUPS]
+    assert sections == sorted(sections)
+    for (title, group), start, end in zip(FIELD_GROUPS.items(), sections, sections[1:] + [len(text)]):
+        for name in group:
+            assert text.count(f"  --{name.replace('_', '-')} ") == 1 and f"  --{name.replace('_', '-')} " in \
+                text[start:end], (title, name)
