@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import sys
@@ -427,6 +428,13 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (ValueError, FileNotFoundError, TrainingDiverged) as err:  # ConfigError and StoreError are ValueErrors
         print(f"robotime {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.errno != errno.ENOSPC:
+            raise
+        print(f"robotime {args.command}: error: no space left on the device while writing {err.filename}; free "
+              "some and run the same command again: every complete episode is kept, and a run resumes from its "
+              "last complete checkpoint", file=sys.stderr)
         return 2
 
 

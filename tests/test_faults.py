@@ -3,8 +3,10 @@ and once the fix is followed the run resumes to its exact budget with its episod
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
+from typing import Callable
 
 import pytest
 
@@ -218,3 +220,80 @@ def test_a_run_killed_in_each_phase_in_turn_resumes_to_its_exact_budget_with_its
     assert all(after[n] == data for n, data in kept.items())  # every episode stored before a kill, as it was
     seeds = [meta["seed"] for _, meta in EpisodeStore(run / "online").episodes()]
     assert len(set(seeds)) == 12  # none collected twice
+
+
+def _disk_full_on(monkeypatch, target: Callable[[str], bool], after: int) -> None:
+    """From the ``after``-th write on to a file that ``target`` picks, the disk fills up
+    halfway through the write."""
+    import errno
+
+    from robotime.data import episodes
+
+    calls = {"n": 0}
+
+    def full(path: str) -> Callable:
+        def write(f) -> None:
+            f.write(b"half an episode")
+            raise OSError(errno.ENOSPC, "No space left on device", path)
+        return write
+
+    real_atomic, real_bytes = episodes._write_atomic, Path.write_bytes
+
+    def write_atomic(path, write):
+        if target(str(path)):
+            calls["n"] += 1
+            if calls["n"] >= after:
+                return real_atomic(path, full(str(path)))
+        return real_atomic(path, write)
+
+    def write_bytes(self, data):
+        if target(str(self)):
+            calls["n"] += 1
+            if calls["n"] >= after:
+                real_bytes(self, data[: len(data) // 2])
+                raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return real_bytes(self, data)
+
+    monkeypatch.setattr(episodes, "_write_atomic", write_atomic)
+    monkeypatch.setattr(Path, "write_bytes", write_bytes)
+
+
+@pytest.mark.parametrize("while_writing", ["a student episode", "a checkpoint"])
+def test_a_full_disk_stops_the_run_and_it_resumes_once_there_is_space(tmp_path, monkeypatch, while_writing):
+    from robotime.run.loop import load_trained
+
+    config = RunConfig(**{**TINY, "budget": 8}, dataset_cache=str(tmp_path / "datasets"))
+    run = tmp_path / "run"
+    if while_writing == "a student episode":
+        _disk_full_on(monkeypatch, lambda name: name.startswith(f"{run}/online/episode_"), after=3)
+    else:
+        _disk_full_on(monkeypatch, lambda name: name.endswith("checkpoint.msgpack.tmp"), after=3)
+    with pytest.raises(OSError, match="No space left on device"):
+        train(config, run, show_progress=False)
+    monkeypatch.undo()  # space is freed
+    kept = _online_bytes(run)
+    # the episodes before the fault, whole (a checkpoint follows its episode); no half-written file
+    assert len(kept) == (2 if while_writing == "a student episode" else 3)
+    assert not list((run / "online").glob(".*.tmp"))
+    if while_writing == "a checkpoint":  # the last complete checkpoint is intact and agrees with progress.json
+        _, _, state = load_trained(run)
+        assert int(state.step) == json.loads((run / "progress.json").read_text())["gradient_steps"]
+    result = train(config, run, show_progress=False)
+    assert result["episodes_used"] == 8
+    assert all(_online_bytes(run)[n] == data for n, data in kept.items())
+
+
+def test_a_full_disk_is_one_line_from_the_command_line(tmp_path, monkeypatch, capsys):
+    import errno
+
+    from robotime.cli import main
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", "runs/x/online/episode_000003.npz")
+
+    monkeypatch.setattr("robotime.run.loop.train", full)
+    assert main(["train", "--out", str(tmp_path / "x")]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "robotime train: error: no space left on the device while writing runs/x/online/episode_000003.npz; free "
+        "some and run the same command again: every complete episode is kept, and a run resumes from its last "
+        "complete checkpoint")
