@@ -122,7 +122,8 @@ CASES: dict[str, Callable[[], str]] = {
     "env-no-time-limit": lambda: _error(lambda: _check(_env(limit=None))),
     "env-action-space": lambda: _error(lambda: _check(_env(action_space=gym.spaces.Box(-1, 1, (3,), np.float32)))),
     "env-observation-space": lambda: _error(lambda: _check(_env(observation_space=gym.spaces.Discrete(3)))),
-    "env-info-keys": lambda: _error(lambda: _check(_env(info={"success": False}))),
+    "env-reward": lambda: _error(lambda: _check(_env(info={}, step=lambda self, a: (
+        self.observation_space.sample(), [0.0, 1.0], False, False, {})))),
     "api-load-policy-missing": lambda: _load_policy("nowhere"),
     "api-load-policy-garbage": lambda: (Path("bad.policy").write_bytes(b"garbage"), _load_policy("bad.policy"))[1],
     "file-store-missing": lambda: _store("nowhere"),

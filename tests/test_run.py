@@ -421,3 +421,29 @@ def test_a_loss_that_turns_nan_stops_the_run_and_keeps_the_last_good_checkpoint(
     assert len(diverged) == 1 and diverged[0]["gradient_steps"] == 400
     assert {"critic_loss", "actor parameters"} <= set(diverged[0]["non_finite"])
     assert not (tmp_path / "run" / "result.json").exists()
+
+
+def test_an_environment_with_only_a_reward_and_is_success_gets_the_rest_from_them(tmp_path):
+    import gymnasium as gym
+    from gymnasium.wrappers import TimeLimit
+
+    class Plain(gym.Env):
+        """Gymnasium-Robotics' way: the reward, and success as info['is_success']."""
+
+        observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (5,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            self.t = 0
+            return np.zeros(3, np.float32), {}
+
+        def step(self, action):
+            self.t += 1
+            return np.zeros(3, np.float32), float(self.t >= 3), False, False, {"is_success": np.float32(self.t >= 5)}
+
+    train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "run",
+          env=TimeLimit(Plain(), 8), teacher=_Still(), show_progress=False)
+    episode = EpisodeStore(tmp_path / "run" / "offline").load(0)[0]
+    assert list(episode["rewards"]) == [0, 0, 1, 1, 1, 1, 1, 1]  # the sparse reward is the env's reward
+    assert list(episode["shaped_rewards"]) == list(episode["rewards"])  # and the shaped one, without its own
+    assert list(episode["success"]) == [False] * 4 + [True] * 4  # success from is_success

@@ -6,8 +6,10 @@ one step before anything is collected, so that no robot time goes into a run tha
 - Observations are a ``Dict`` of arrays; a plain ``Box`` is taken as one key, ``state``.
 - Actions are a ``Box`` of shape ``(5,)``: the arm x, y, z, yaw in [-1, 1], then the gripper
   class (0 open, 1 close).
-- Every step's ``info`` holds ``success`` (the task is solved at this step),
-  ``sparse_reward`` (what the critic learns from) and ``shaped_reward`` (what MPO learns from).
+- Rewards and success come from each step's ``info`` where it has them: ``sparse_reward``
+  (what the critic learns from; else the step's reward), ``shaped_reward`` (what MPO learns
+  from; else the sparse one) and ``success`` (the task is solved at this step; else
+  Gymnasium-Robotics' ``is_success``, else a positive sparse reward).
 """
 
 from __future__ import annotations
@@ -20,11 +22,20 @@ from robotime.config import ConfigError
 from robotime.distributions import ACTION_DIMS
 
 STATE_KEY = "state"  # the key a Box observation is given
-INFO_KEYS = {
-    "success": "whether the task is solved at this step",
-    "sparse_reward": "the task reward the critic learns from",
-    "shaped_reward": "a denser reward for MPO (the sparse one will do)",
-}
+INFO_KEYS = ("success", "sparse_reward", "shaped_reward")  # what robotime reads of a step's info
+
+
+class StepInfo(gym.Wrapper):
+    """Gives every step's ``info`` the keys robotime reads, from the step itself where the
+    environment does not (the module docstring says which)."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info = dict(info)
+        sparse = info.setdefault("sparse_reward", float(reward))
+        info.setdefault("shaped_reward", sparse)
+        info.setdefault("success", bool(info.get("is_success", sparse > 0)))
+        return obs, reward, terminated, truncated, info
 
 
 def _time_limit(env: gym.Env) -> int | None:
@@ -61,9 +72,9 @@ def dict_observations(env: gym.Env) -> gym.Env:
 
 
 def check_env(env: gym.Env) -> gym.Env:
-    """The environment ready for a run (Box observations wrapped into a Dict), after one
-    reset and one step with the arm still and the gripper open; each violation of the
-    contract (module docstring) is one error naming the fix."""
+    """The environment ready for a run (Box observations wrapped into a Dict, the step's
+    info completed), after one reset and one step with the arm still and the gripper open;
+    each violation of the contract (module docstring) is one error naming the fix."""
     env = dict_observations(env)
     episode_limit(env)
     space = env.action_space
@@ -76,10 +87,10 @@ def check_env(env: gym.Env) -> gym.Env:
         got = sorted(obs) if isinstance(obs, dict) else type(obs).__name__
         raise ConfigError(f"the environment's reset gave observation keys {got}, but its observation space "
                           f"declares {sorted(expected)}: make the two agree")
-    _, _, _, _, info = env.step(np.zeros(ACTION_DIMS, np.float32))
-    missing = [k for k in INFO_KEYS if k not in info]
-    if missing:
-        wanted = "; ".join(f"{k!r}: {INFO_KEYS[k]}" for k in missing)
-        raise ConfigError(f"the environment's step info lacks {missing} ({wanted}); add them to the info dict "
-                          f"it returns (it has {sorted(info)})")
+    _, reward, _, _, info = env.step(np.zeros(ACTION_DIMS, np.float32))
+    if not all(k in info for k in INFO_KEYS):
+        if np.ndim(reward) != 0 or not np.issubdtype(np.asarray(reward).dtype, np.number):
+            raise ConfigError(f"the environment's step gave the reward {reward!r}; robotime reads one number per "
+                              "step, or 'sparse_reward' in the step's info")
+        env = StepInfo(env)
     return env
