@@ -441,8 +441,9 @@ def test_an_environment_with_only_a_reward_and_is_success_gets_the_rest_from_the
             self.t += 1
             return np.zeros(3, np.float32), float(self.t >= 3), False, False, {"is_success": np.float32(self.t >= 5)}
 
-    train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "run",
-          env=TimeLimit(Plain(), 8), teacher=_Still(), show_progress=False)
+    result = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "run",
+                   env=TimeLimit(Plain(), 8), teacher=_Still(), show_progress=False)
+    assert (result["task"], result["triplet"], result["teacher"]) == ("Plain", None, "_Still")  # what ran, not ministack
     episode = EpisodeStore(tmp_path / "run" / "offline").load(0)[0]
     assert list(episode["rewards"]) == [0, 0, 1, 1, 1, 1, 1, 1]  # the sparse reward is the env's reward
     assert list(episode["shaped_rewards"]) == list(episode["rewards"])  # and the shaped one, without its own

@@ -376,7 +376,7 @@ class Run:
         teacher, teacher_switch = self._teacher_success(), self._teacher_success("switch")
         online_eps = s.online_eps
         result = {
-            "method": m.name, "task": c.task, "triplet": c.triplet, "teacher": c.teacher,
+            "method": m.name, **self._what_ran(),
             "obs_mode": c.obs_mode, "budget": c.budget, "offline_fraction": c.offline_fraction, "seed": c.seed,
             "beta": m.beta, "eta": c.eta, "final_success": final.success, "success_ci95": list(final.ci95),
             "final_any_step_success": final.any_step_success, "eval_episodes": final.episodes,
@@ -392,6 +392,17 @@ class Run:
         s.recorder.event({"kind": "end", **result})
         s.recorder.close()
         return result
+
+    def _what_ran(self) -> dict[str, Any]:
+        """The task, triplet and teacher a result records: the config's, or for a user's own
+        environment its registered id (else its class) and for a user's own teacher its class."""
+        c = self.config
+        task = c.task
+        if self.custom_env:
+            spec = self.env.unwrapped.spec
+            task = spec.id if spec is not None else type(self.env.unwrapped).__name__
+        teacher = type(self.teacher).__name__ if self.custom_teacher else c.teacher
+        return {"task": task, "triplet": None if self.custom_env else c.triplet, "teacher": teacher}
 
     # -- within the phases -----------------------------------------------------------
     def _train_until(self, s: _Session, target_steps: int) -> None:
