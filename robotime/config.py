@@ -23,6 +23,8 @@ BEFORE_FIELD: dict[str, Any] = {
     "mpo_epsilon": 0.1, "mpo_epsilon_std": 1e-6, "mpo_init_alpha_std": 1000.0,
     "mpo_epsilon_mean": 0.0025, "mpo_epsilon_gripper": 0.0025,
     "critic_head": (128,),  # (256,) before 4edaba7 (2026-12-14 19:37); no stored run is that old
+    "critic_v_min": 0.0, "critic_v_max": 100.0,
+    "critic_atoms": 48,  # 51 before 2bbab6e (2026-12-14 19:31); no stored run is that old
     "warmup_updates": 0, "student_previous_action": "none", "td_next_action": "sampled",
 }
 
@@ -34,7 +36,8 @@ FIELD_GROUPS: dict[str, tuple[str, ...]] = {
                 "image_size"),
     "the learner": ("batch_size", "updates_per_step", "offline_updates", "warmup_updates", "offline_batch_fraction",
                     "beta", "eta", "num_samples", "actor_lr", "student_previous_action", "hidden"),
-    "the critic": ("discount", "n_step", "critic_lr", "td_next_action", "critic_head"),
+    "the critic": ("discount", "n_step", "critic_lr", "td_next_action", "critic_head", "critic_v_min", "critic_v_max",
+                   "critic_atoms"),
     "MPO and R-MPO": ("mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std",
                       "mpo_init_alpha_std"),
     "evaluation and bookkeeping": ("eval_every", "offline_eval_every", "eval_episodes_during", "eval_episodes",
@@ -86,6 +89,11 @@ class RunConfig:
                       advantage baseline is then Q at the mode)
     critic_head       layer sizes of the critic's action-dependent head, after the
                       observation MLP (the action enters at its first layer)
+    critic_v_min, critic_v_max, critic_atoms  the critic's categorical support: atoms
+                      evenly spaced over [v_min, v_max]. Returns outside it are clipped to its
+                      ends; the share of TD-target mass clipped is logged (``td_clipped``), with
+                      a warning above 1 %. The default [0, 100] holds every return of a reward
+                      in [0, 1] at a discount of 0.99.
 
     MPO and R-MPO
     mpo_epsilon       KL bound of the E-step (DeepMind's default 0.1)
@@ -135,6 +143,9 @@ class RunConfig:
     critic_lr: float = 3e-4
     td_next_action: str = "sampled"
     critic_head: tuple[int, ...] = (128,)
+    critic_v_min: float = 0.0
+    critic_v_max: float = 100.0
+    critic_atoms: int = 48
     # MPO and R-MPO
     mpo_epsilon: float = 0.1
     mpo_epsilon_mean: float = 0.0025
@@ -205,6 +216,10 @@ class RunConfig:
             raise bad("discount", "must lie in (0, 1)")
         if self.eta <= 0:
             raise bad("eta", "the temperature must be positive")
+        if not self.critic_v_max > self.critic_v_min:
+            raise bad("critic_v_max", f"the critic's support must be an interval: above critic_v_min={self.critic_v_min}")
+        if self.critic_atoms < 2:
+            raise bad("critic_atoms", "the critic's support needs at least 2 atoms")
         for name in ("mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std",
                      "mpo_init_alpha_std"):
             if getattr(self, name) <= 0:

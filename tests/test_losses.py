@@ -107,3 +107,13 @@ def test_target_updates():
     np.testing.assert_array_equal(critic.update_target(online, target, jnp.array(4), periodic)["w"], [0.0, 0.0])
     with pytest.raises(ValueError, match="target_update"):
         critic.CriticConfig(target_update="hard")
+
+
+def test_clipped_target_mass_is_the_next_mass_that_lands_outside_the_support():
+    from robotime.agents.critic import clipped_target_mass
+
+    atoms = jnp.array([0.0, 5.0, 10.0])
+    next_probs = jnp.array([[0.2, 0.3, 0.5], [0.2, 0.3, 0.5], [0.2, 0.3, 0.5]])
+    # R + g z: [4, 9, 14] (14 > 10), [-1, 1.5, 4] (-1 < 0), [1, 3.5, 6] (inside)
+    clipped = clipped_target_mass(atoms, jnp.array([4.0, -1.0, 1.0]), jnp.array([1.0, 0.5, 0.5]), next_probs)
+    np.testing.assert_allclose(clipped, [0.5, 0.2, 0.0], atol=1e-7)

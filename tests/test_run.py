@@ -448,3 +448,15 @@ def test_an_environment_with_only_a_reward_and_is_success_gets_the_rest_from_the
     assert list(episode["rewards"]) == [0, 0, 1, 1, 1, 1, 1, 1]  # the sparse reward is the env's reward
     assert list(episode["shaped_rewards"]) == list(episode["rewards"])  # and the shaped one, without its own
     assert list(episode["success"]) == [False] * 4 + [True] * 4  # success from is_success
+
+
+def test_a_critic_support_too_narrow_for_the_returns_is_logged_and_warned_about(tmp_path):
+    config = tiny(tmp_path, method="crr", budget=2, offline_fraction=1.0, offline_updates=200, critic_v_max=0.5,
+                  critic_atoms=11)
+    with pytest.warns(RuntimeWarning, match=r"% of the critic's TD-target mass falls outside its support \[0, 0.5\]"):
+        train(config, tmp_path / "run", show_progress=False)
+    events = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    clipped = [e["td_clipped"] for e in events if e["kind"] == "train"]
+    assert clipped and clipped[-1] > 0.01
+    with pytest.raises(ConfigError, match="critic_v_max"):
+        tiny(tmp_path, critic_v_max=-1.0)

@@ -85,6 +85,14 @@ def n_step_target(atoms: Array, returns: Array, bootstrap_discount: Array, next_
     return project(target_atoms, next_probs, atoms)
 
 
+def clipped_target_mass(atoms: Array, returns: Array, bootstrap_discount: Array, next_probs: Array) -> Array:
+    """The share of each n-step target's probability mass that falls outside the support
+    [v_min, v_max] and is clipped to its ends (``n_step_target``): ``(B,)``."""
+    target_atoms = returns[:, None] + bootstrap_discount[:, None] * atoms[None, :]
+    outside = (target_atoms < atoms[0]) | (target_atoms > atoms[-1])
+    return jnp.sum(next_probs * outside, axis=-1)
+
+
 def categorical_td_loss(
     atoms: Array, q_logits: Array, returns: Array, bootstrap_discount: Array, next_probs: Array
 ) -> Array:

@@ -250,15 +250,11 @@ class Learner:
                 else:
                     next_actions = sample_actions(next_policy, next_key, cfg.critic.num_next_action_samples)
                 next_logits = self.critic.apply(state.target_critic_params, batch["next_obs"], next_actions)
-                critic_loss = jnp.mean(
-                    critic_lib.categorical_td_loss(
-                        self.atoms,
-                        q_logits[:, 0],
-                        batch["returns"],
-                        batch["bootstrap_discount"],
-                        critic_lib.mixture_probs(next_logits),
-                    )
-                )
+                next_probs = critic_lib.mixture_probs(next_logits)
+                critic_loss = jnp.mean(critic_lib.categorical_td_loss(
+                    self.atoms, q_logits[:, 0], batch["returns"], batch["bootstrap_discount"], next_probs))
+                metrics["td_clipped"] = jnp.mean(critic_lib.clipped_target_mass(
+                    self.atoms, batch["returns"], batch["bootstrap_discount"], next_probs))
                 scored = prior_actions
                 if method.weight == "advantage":
                     # The baseline is the value of the policy the critic evaluates: E_pi Q, or Q at the mode.

@@ -24,6 +24,7 @@ import json
 import os
 import re
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,6 +56,7 @@ from robotime.teachers.base import Teacher, batch_obs, check_teacher
 from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
 
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
+CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
 REPORT_EVERY = 200  # gradient steps between training reports (metrics.jsonl) and divergence checks
 ACTING_RULES = {"mode": "argmax", "switch": "switch"}  # deterministic ways to act: their gripper rule
 
@@ -124,6 +126,7 @@ class _Session:
     bar: Any = None
     task: Any = None
     last_eval: float | None = None
+    warned_clipping: bool = False
 
     @property
     def used(self) -> int:
@@ -175,7 +178,9 @@ class Run:
     def _learner(self) -> Learner:
         c = self.config
         schedule_steps = awac_schedule_steps(c.offline_updates) if self.method.schedule else 1_100_000
-        cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden, critic_head_sizes=c.critic_head),
+        cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden, critic_head_sizes=c.critic_head,
+                                                  v_min=c.critic_v_min, v_max=c.critic_v_max,
+                                                  num_atoms=c.critic_atoms),
                             critic=CriticConfig(next_action=c.td_next_action),
                             mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_mean=c.mpo_epsilon_mean,
                                           epsilon_gripper=c.mpo_epsilon_gripper, epsilon_std=c.mpo_epsilon_std,
@@ -418,6 +423,7 @@ class Run:
             if s.progress.gradient_steps % REPORT_EVERY == 0:
                 metrics = jax.device_get(metrics)
                 self._stop_if_diverged(s, metrics)
+                self._warn_if_support_clips(s, metrics)
                 s.recorder.train(s.progress.gradient_steps, s.used, metrics)
                 s.bar.update(s.task, description=self._describe(s))
 
@@ -438,6 +444,18 @@ class Run:
         result = self._evaluate(s.learner, s.state, self.config.eval_episodes_during, "eval")
         s.last_eval = result.success
         s.recorder.eval(s.progress.gradient_steps, s.used, len(s.online_eps), result)
+
+    def _warn_if_support_clips(self, s: _Session, metrics: dict[str, Any]) -> None:
+        """Once a run: a warning when more than ``CLIPPED_WARNING`` of the TD targets' mass
+        falls outside the critic's support, whose returns the critic then cannot represent."""
+        clipped = float(metrics.get("td_clipped", 0.0))
+        if clipped > CLIPPED_WARNING and not s.warned_clipping:
+            s.warned_clipping = True
+            c = self.config
+            warnings.warn(f"{100 * clipped:.1f} % of the critic's TD-target mass falls outside its support "
+                          f"[{c.critic_v_min:g}, {c.critic_v_max:g}] at gradient step {s.progress.gradient_steps} and "
+                          "is clipped to its ends: widen it (--critic-v-min, --critic-v-max) to hold the returns of "
+                          "this task's rewards at this discount", RuntimeWarning, stacklevel=2)
 
     def _stop_if_diverged(self, s: _Session, metrics: dict[str, Any]) -> None:
         """Stop the run, keeping the last checkpoint (every one written was checked here
