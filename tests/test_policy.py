@@ -88,7 +88,7 @@ def test_a_policy_file_teaches_a_run_and_keys_its_caches_by_its_weights(trained_
     assert result["teacher"] == str(path) and result["episodes_used"] == 2
     stored = json.loads(next((tmp_path / "datasets").glob("*/store.json")).read_text())
     assert stored["teacher_version"] == teacher_version("ministack", str(path))
-    with pytest.raises(ConfigError, match="unknown teacher"):
+    with pytest.raises(ConfigError, match="no policy file or run directory at .*absent.policy"):
         RunConfig(teacher=str(tmp_path / "absent.policy"))
 
 

@@ -361,7 +361,7 @@ def test_an_environment_with_box_observations_is_read_as_one_state_key(tmp_path)
 
 
 @pytest.mark.parametrize("breaks, message", [
-    ("info", "step info lacks \\['success'\\]"),
+    ("reward", "gave the reward \\[0.0, 0.0\\]; robotime reads one number per step"),
     ("actions", "Box action space of shape \\(5,\\)"),
     ("observations", "observations as a Dict"),
 ])
@@ -380,7 +380,9 @@ def test_an_environment_that_breaks_the_contract_is_refused_before_anything_is_c
 
         def step(self, action):
             obs, reward, terminated, truncated, info = self.env.step(action)
-            return obs, reward, terminated, truncated, {k: v for k, v in info.items() if k != "success"}
+            if breaks == "reward":  # not one number, and no sparse_reward in the info to read instead
+                return obs, [0.0, 0.0], terminated, truncated, {k: v for k, v in info.items() if k != "sparse_reward"}
+            return obs, reward, terminated, truncated, info
 
     with pytest.raises(ConfigError, match=message):
         train(tiny(tmp_path, method="r-crr", budget=2), tmp_path / "run", env=Broken(), teacher=_Still(),
