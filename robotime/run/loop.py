@@ -331,8 +331,7 @@ class Run:
         """Gradient steps on D alone: all of an offline-only method's training, AWAC's first
         phase, or a mixed method's warm-up; a checkpoint and an evaluation every
         ``offline_eval_every`` steps."""
-        c = self.config
-        end = c.offline_updates if self.method.trains_offline_updates else c.warmup_updates
+        c, end = self.config, self._offline_steps()
         while s.progress.gradient_steps < end:
             next_stop = (s.progress.gradient_steps // c.offline_eval_every + 1) * c.offline_eval_every
             self._train_until(s, min(next_stop, end))
@@ -346,8 +345,7 @@ class Run:
         """Student episodes until the budget is spent, each saved as it completes and followed
         by the gradient steps it is owed; after a resume, first the steps owed for the
         episodes on disk."""
-        c = self.config
-        offline_steps = c.offline_updates if self.method.trains_offline_updates else c.warmup_updates
+        c, offline_steps = self.config, self._offline_steps()
         s.progress.online_env_steps = sum(len(e["actions"]) for e in s.online_eps)
         self._train_until(s, updates_due(s.progress.online_env_steps, c.updates_per_step, offline_steps))
         while len(s.online_eps) < c.n_online:
@@ -369,6 +367,12 @@ class Run:
                 self._checkpoint(s)
             if s.used % c.eval_every == 0 and len(s.online_eps) < c.n_online:
                 self._evaluate_during(s)
+
+    def _offline_steps(self) -> int:
+        """Gradient steps on D alone before the first student episode: all of an offline-only
+        method's training, AWAC's first phase, or a mixed method's warm-up."""
+        c = self.config
+        return c.offline_updates if self.method.trains_offline_updates else c.warmup_updates
 
     def _final_evaluation(self, s: _Session) -> dict[str, Any]:
         """The student's mode, sampled and switch-gripper policies and the teacher's, on the
