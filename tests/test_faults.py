@@ -3,8 +3,14 @@ and once the fix is followed the run resumes to its exact budget with its episod
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -107,8 +113,6 @@ def test_every_field_added_since_the_first_configs_says_what_ran_before_it():
 
 
 def test_a_config_from_an_older_robotime_is_refused_until_upgraded_as_it_ran(finished, tmp_path, capsys):
-    import json
-
     from robotime.cli import main
 
     config, _ = finished
@@ -132,12 +136,6 @@ def test_a_config_from_an_older_robotime_is_refused_until_upgraded_as_it_ran(fin
 
 
 def test_worker_pools_die_with_their_parent(tmp_path):
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
     parent = subprocess.Popen([sys.executable, "-c", (
         "import os, time\n"
         "from robotime.processes import worker_pool\n"
@@ -165,8 +163,6 @@ def _files(directory: Path) -> dict[str, bytes]:
 
 
 def _train_events(run: Path) -> list[dict]:
-    import json
-
     path = run / "metrics.jsonl"
     events = []
     for line in path.read_text().splitlines() if path.exists() else []:
@@ -178,12 +174,6 @@ def _train_events(run: Path) -> list[dict]:
 
 
 def test_a_run_killed_in_each_phase_in_turn_resumes_to_its_exact_budget_with_its_episodes_intact(tmp_path):
-    import json
-    import signal
-    import subprocess
-    import sys
-    import time
-
     run, cache = tmp_path / "run", tmp_path / "datasets"
     cmd = [sys.executable, "-m", "robotime.cli", "train", "--method", "r-crr", "--budget", "24", "--offline-fraction",
            "0.5", "--warmup-updates", "1500", "--offline-eval-every", "500", "--updates-per-step", "0.05",
@@ -225,7 +215,6 @@ def test_a_run_killed_in_each_phase_in_turn_resumes_to_its_exact_budget_with_its
 def _disk_full_on(monkeypatch, target: Callable[[str], bool], after: int) -> None:
     """From the ``after``-th write on to a file that ``target`` picks, the disk fills up
     halfway through the write."""
-    import errno
 
     from robotime.data import episodes
 
@@ -284,8 +273,6 @@ def test_a_full_disk_stops_the_run_and_it_resumes_once_there_is_space(tmp_path, 
 
 
 def test_a_full_disk_is_one_line_from_the_command_line(tmp_path, monkeypatch, capsys):
-    import errno
-
     from robotime.cli import main
 
     def full(*args, **kwargs):
