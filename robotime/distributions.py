@@ -1,14 +1,16 @@
 """The action distribution every policy in robotime speaks: teachers, students, stores.
 
-An action is a float vector of ``ARM_DIMS + 1`` entries: the arm command (Cartesian
-velocity in x, y, z and rotation about z, each scaled to [-1, 1]) followed by the
-gripper command as a class index (0 = open, 1 = close).
+An action is a float vector: ``arm_dims`` continuous entries in [-1, 1], then, for a layout
+with a gripper, the gripper command as a class index (0 = open, 1 = close). ``ActionLayout``
+says which; the stacking tasks' layout (``STACKING``) is the arm's Cartesian velocity in x,
+y, z and its rotation about z, then the gripper.
 
-The distribution is a diagonal Gaussian over the arm dimensions times a categorical
-over the gripper classes. Its parameters are plain arrays (``mean``, ``std``,
-``gripper_logits``) so that they can be stored with every step (DESIGN.md: relabel at
-insertion) and evaluated again later by the learner with jax.numpy: the functions
-below take the array module ``xp`` (numpy or jax.numpy) as an argument.
+The distribution is a diagonal Gaussian over the continuous dimensions times, with a gripper,
+a categorical over its two classes. Its parameters are plain arrays (``mean``, ``std``,
+``gripper_logits``; without a gripper ``gripper_logits`` has no entries) so that they can be
+stored with every step (DESIGN.md: relabel at insertion) and evaluated again later by the
+learner with jax.numpy: the functions below take the array module ``xp`` (numpy or
+jax.numpy) as an argument, and read the layout from the parameters' shapes.
 """
 
 from __future__ import annotations
@@ -18,25 +20,70 @@ from typing import Any, Mapping
 
 import numpy as np
 
-ARM_DIMS = 4
 GRIPPER_CLASSES = 2
-ACTION_DIMS = ARM_DIMS + 1
 PARAM_KEYS = ("mean", "std", "gripper_logits")
 LOG_2PI = float(np.log(2.0 * np.pi))
 
 
-def param_shapes() -> dict[str, tuple[int, ...]]:
-    """Per-step shapes of the parameter arrays."""
-    return {"mean": (ARM_DIMS,), "std": (ARM_DIMS,), "gripper_logits": (GRIPPER_CLASSES,)}
+@dataclass(frozen=True)
+class ActionLayout:
+    """What an action vector holds: ``arm_dims`` continuous dimensions in [-1, 1] and,
+    when ``gripper``, one more entry, the gripper's class (0 open, 1 close)."""
+
+    arm_dims: int = 4
+    gripper: bool = True
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.arm_dims, int) or self.arm_dims < 1:
+            raise ValueError(f"an action layout needs at least one continuous dimension; got arm_dims={self.arm_dims!r}")
+
+    @property
+    def action_dims(self) -> int:
+        """Entries of one action vector."""
+        return self.arm_dims + int(self.gripper)
+
+    @property
+    def gripper_classes(self) -> int:
+        return GRIPPER_CLASSES if self.gripper else 0
+
+    def param_shapes(self) -> dict[str, tuple[int, ...]]:
+        """Per-step shapes of the distribution's parameter arrays."""
+        return {"mean": (self.arm_dims,), "std": (self.arm_dims,), "gripper_logits": (self.gripper_classes,)}
+
+    def to_json(self) -> dict[str, Any]:
+        """The layout as policy files and episode stores record it."""
+        return {"arm_dims": self.arm_dims, "arm_low": -1.0, "arm_high": 1.0, "gripper_classes": self.gripper_classes}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> "ActionLayout":
+        """The layout ``to_json`` wrote; a ValueError names a layout robotime cannot act with."""
+        if not isinstance(data, Mapping) or (data.get("arm_low"), data.get("arm_high")) != (-1.0, 1.0) \
+                or data.get("gripper_classes") not in (0, GRIPPER_CLASSES):
+            raise ValueError(f"the action layout {data} is not one robotime acts with: continuous dimensions in "
+                             f"[-1, 1] and {GRIPPER_CLASSES} gripper classes or none")
+        return cls(int(data["arm_dims"]), data["gripper_classes"] > 0)
+
+    @classmethod
+    def of(cls, params: Mapping[str, Any]) -> "ActionLayout":
+        """The layout of distribution parameters ``(..., .)``, read from their shapes."""
+        return cls(int(np.shape(params["mean"])[-1]), int(np.shape(params["gripper_logits"])[-1]) > 0)
+
+
+STACKING = ActionLayout(arm_dims=4, gripper=True)  # ministack and RGB-stacking
+ARM_DIMS = STACKING.arm_dims  # the stacking tasks' arm: x, y, z, yaw
+ACTION_DIMS = STACKING.action_dims
 
 
 def log_prob(params: Mapping[str, Any], actions: Any, xp: Any = np) -> Any:
-    """log π(a|s) of actions ``(..., ACTION_DIMS)`` under parameters ``(..., ·)``."""
-    arm, grip = actions[..., :ARM_DIMS], actions[..., ARM_DIMS]
+    """log π(a|s) of actions ``(..., action_dims)`` under parameters ``(..., ·)``."""
     mean, std = params["mean"], params["std"]
-    z = (arm - mean) / std
+    d = mean.shape[-1]
+    z = (actions[..., :d] - mean) / std
     arm_lp = -0.5 * xp.sum(z * z + 2.0 * xp.log(std) + LOG_2PI, axis=-1)
     logits = params["gripper_logits"]
+    if logits.shape[-1] == 0:
+        return arm_lp
+    grip = actions[..., d]
     log_norm = logits - xp.max(logits, axis=-1, keepdims=True)
     log_norm = log_norm - xp.log(xp.sum(xp.exp(log_norm), axis=-1, keepdims=True))
     grip_idx = grip.astype(xp.int32)
@@ -47,6 +94,8 @@ def log_prob(params: Mapping[str, Any], actions: Any, xp: Any = np) -> Any:
 def mode(params: Mapping[str, Any], xp: Any = np) -> Any:
     """The most likely action, with the arm clipped to the action bounds [-1, 1]."""
     arm = xp.clip(params["mean"], -1.0, 1.0)
+    if params["gripper_logits"].shape[-1] == 0:
+        return arm
     grip = xp.argmax(params["gripper_logits"], axis=-1).astype(arm.dtype)
     return xp.concatenate([arm, grip[..., None]], axis=-1)
 
@@ -67,14 +116,12 @@ class ActionDistribution:
 
     def __post_init__(self) -> None:
         b = self.mean.shape[:-1]
-        if self.mean.shape[-1:] != (ARM_DIMS,) or self.std.shape != self.mean.shape:
-            raise ValueError(
-                f"arm mean/std must have shape (..., {ARM_DIMS}); got {self.mean.shape} and {self.std.shape}"
-            )
-        if self.gripper_logits.shape != b + (GRIPPER_CLASSES,):
-            raise ValueError(
-                f"gripper_logits must have shape {b + (GRIPPER_CLASSES,)}; got {self.gripper_logits.shape}"
-            )
+        if self.mean.ndim < 1 or self.mean.shape[-1] < 1 or self.std.shape != self.mean.shape:
+            raise ValueError(f"arm mean and std must have one shape (..., arm_dims), arm_dims >= 1; got "
+                             f"{self.mean.shape} and {self.std.shape}")
+        if self.gripper_logits.shape not in (b + (GRIPPER_CLASSES,), b + (0,)):
+            raise ValueError(f"gripper_logits must have shape {b + (GRIPPER_CLASSES,)} (a gripper) or {b + (0,)} "
+                             f"(none); got {self.gripper_logits.shape}")
         if not np.all(self.std > 0):
             raise ValueError("arm std must be strictly positive")
 
@@ -85,12 +132,18 @@ class ActionDistribution:
             raise ValueError(f"action distribution parameters lack {missing}; expected keys {PARAM_KEYS}")
         return cls(*(np.asarray(params[k], np.float32) for k in PARAM_KEYS))
 
+    @property
+    def layout(self) -> ActionLayout:
+        return ActionLayout.of(self.params())
+
     def params(self) -> dict[str, np.ndarray]:
         return {"mean": self.mean, "std": self.std, "gripper_logits": self.gripper_logits}
 
     def sample(self, rng: np.random.Generator) -> np.ndarray:
         """Draw actions; the arm part is clipped to [-1, 1] (the env clips as well)."""
-        arm = np.clip(self.mean + self.std * rng.standard_normal(self.mean.shape), -1.0, 1.0)
+        arm = np.clip(self.mean + self.std * rng.standard_normal(self.mean.shape), -1.0, 1.0).astype(np.float32)
+        if self.gripper_logits.shape[-1] == 0:
+            return arm
         p_close = gripper_probs(self.params())[..., 1]
         grip = (rng.random(p_close.shape) < p_close).astype(np.float32)
         return np.concatenate([arm, grip[..., None]], axis=-1).astype(np.float32)

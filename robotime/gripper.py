@@ -12,7 +12,8 @@ probability of changing, summed over the steps since the last change, reaches on
 1/p steps at a constant change probability p, the mean wait of the sampled gripper; at
 once where a change is more likely than not, as the argmax does. It is deterministic and
 needs one episode's memory (the command and the running sum), so it is a controller with
-``reset()``, not a function of the observation.
+``reset()``, not a function of the observation. Without a gripper (``ActionLayout``) both
+rules are the mode.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from robotime.distributions import ARM_DIMS, ActionDistribution, gripper_probs
+from robotime.distributions import ActionDistribution, gripper_probs
 from robotime.teachers.base import batch_obs
 
 GRIPPER_RULES = ("argmax", "switch")
@@ -47,11 +48,13 @@ class DeterministicController:
     """A policy's deterministic actions over one episode at a time: the arm at its mode,
     the gripper by ``rule``. ``distribution`` maps a batch of observations to
     ``ActionDistribution``s (a teacher, a ``Policy``); call ``reset()`` when an episode
-    starts (``robotime.run.evaluate`` does)."""
+    starts (``robotime.run.evaluate`` does). ``to_env`` maps the action into the
+    environment's bounds (``Policy``)."""
 
     def __init__(self, distribution: Callable[[Mapping[str, np.ndarray]], ActionDistribution],
-                 rule: str = "argmax") -> None:
+                 rule: str = "argmax", to_env: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         self.distribution, self.rule = distribution, check_gripper_rule(rule)
+        self.to_env = to_env or (lambda action: action)
         self.reset()
 
     def reset(self) -> None:
@@ -61,8 +64,8 @@ class DeterministicController:
         """The action at one (unbatched) observation."""
         dist = self.distribution(batch_obs(obs))
         action = dist.mode()[0]
-        if self.rule == "switch":
+        if self.rule == "switch" and dist.layout.gripper:
             p_close = float(gripper_probs(dist.params())[0, 1])
             self.command, self.summed = switch_step(p_close, self.command, self.summed)
-            action[ARM_DIMS] = self.command
-        return action
+            action[dist.layout.arm_dims] = self.command
+        return self.to_env(action)

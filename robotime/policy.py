@@ -5,7 +5,8 @@ written by ``Policy.save`` (``robotime export-policy RUN --out FILE``) and retur
 ``Policy``:
 
 - ``policy.act(obs, deterministic=True)``: the raw environment observation (one, or a
-  batch with a leading axis) in, the environment's action out;
+  batch with a leading axis) in, the action out: in the policy's [-1, 1], or, loaded with
+  ``env``, in that environment's action bounds;
 - ``policy.controller("switch")``: a deterministic policy whose gripper cannot wait for
   ever (``robotime.gripper``; call its ``reset()`` at each episode's start);
 - ``policy.distribution(obs)``: the ``ActionDistribution`` it acts from;
@@ -22,6 +23,7 @@ normaliser, sizes): teacher datasets and evaluations are cached under it.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -33,13 +35,12 @@ import numpy as np
 
 from robotime.agents.networks import Actor, NetworkConfig, ObsField, ObsSpec, dummy_obs
 from robotime.data.normalization import ObsNormalizer
-from robotime.distributions import ACTION_DIMS, ARM_DIMS, GRIPPER_CLASSES, ActionDistribution
+from robotime.distributions import STACKING, ActionDistribution, ActionLayout
 from robotime.gripper import DeterministicController
 from robotime.run.contract import STATE_KEY
 
 POLICY_FORMAT = "robotime-policy"
 POLICY_VERSION = 1
-ACTION_LAYOUT = {"arm_dims": ARM_DIMS, "arm_low": -1.0, "arm_high": 1.0, "gripper_classes": GRIPPER_CLASSES}
 PREVIOUS_ACTION = "previous_action"
 
 
@@ -54,6 +55,7 @@ class Policy:
                  previous_action: str = "none", source: Mapping[str, Any] | None = None):
         self.spec, self.network, self.normalizer = spec, network, normalizer
         self.previous_action, self.source = previous_action, dict(source or {})
+        self._bounds: tuple[np.ndarray, np.ndarray] | None = None  # the environment's, where not [-1, 1]
         self.actor = Actor(spec, network)
         template = jax.eval_shape(self.actor.init, jax.random.PRNGKey(0), dummy_obs(spec))  # shapes only
         try:
@@ -68,7 +70,7 @@ class Policy:
     # -- acting ----------------------------------------------------------------------
     def _raw_shape(self, field: ObsField) -> tuple[int, ...]:
         """The per-step shape the environment must give for a network input."""
-        return (ACTION_DIMS,) if field.key == PREVIOUS_ACTION and self.previous_action == "gripper" else field.shape
+        return (self.network.action.action_dims,) if field.key == PREVIOUS_ACTION and self.previous_action == "gripper" else field.shape
 
     def _inputs(self, obs: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], bool]:
         """The network's inputs of raw observations, and whether they were one step (unbatched)."""
@@ -114,12 +116,35 @@ class Policy:
             rng: np.random.Generator | None = None) -> np.ndarray:
         """The action for one observation (or a batch): the mode, or a sample with ``deterministic=False``."""
         dist = self.distribution(obs)
-        return dist.mode() if deterministic else dist.sample(rng or np.random.default_rng())
+        return self._to_env(dist.mode() if deterministic else dist.sample(rng or np.random.default_rng()))
 
     def controller(self, gripper: str = "argmax") -> DeterministicController:
         """The deterministic policy for one episode at a time (``reset()`` at its start):
         the mode arm, the gripper by ``gripper`` ("argmax", or "switch": ``robotime.gripper``)."""
-        return DeterministicController(self.distribution, gripper)
+        return DeterministicController(self.distribution, gripper, to_env=self._to_env)
+
+    def _to_env(self, action: np.ndarray) -> np.ndarray:
+        """An action of the policy's [-1, 1] in the environment's bounds (``check_action_space``)."""
+        if self._bounds is None:
+            return action
+        low, high = self._bounds
+        action = np.array(action, np.float32)
+        action[..., : len(low)] = low + (action[..., : len(low)] + 1.0) * (high - low) / 2.0
+        return action
+
+    def check_action_space(self, env: Any) -> None:
+        """Refuse an environment whose actions this policy does not give; from now on act in its
+        bounds where they are not [-1, 1] (a run rescaled them: ``robotime.run.contract``)."""
+        from robotime.run.contract import action_layout
+
+        layout = action_layout(env)
+        if layout != self.network.action:
+            raise PolicyError(f"the environment's actions are {layout}; the policy, trained on {self._trained_on()}, "
+                              f"gives {self.network.action}")
+        arm = slice(0, layout.arm_dims)
+        low, high = env.action_space.low[arm], env.action_space.high[arm]
+        unit = np.all(low == -1.0) and np.all(high == 1.0)
+        self._bounds = None if unit else (low.astype(np.float32), high.astype(np.float32))
 
     def check_observation_space(self, space: Any) -> None:
         """Refuse, naming what differs, an environment whose observations this policy cannot read."""
@@ -141,7 +166,7 @@ class Policy:
             "normalizer": {"mean": {k: v.tolist() for k, v in self.normalizer.mean.items()},
                            "std": {k: v.tolist() for k, v in self.normalizer.std.items()}},
             "previous_action": self.previous_action,
-            "action_layout": ACTION_LAYOUT,
+            "action_layout": self.network.action.to_json(),
         }
 
     @property
@@ -193,8 +218,10 @@ class Policy:
             params = payload["params"]
         except (KeyError, TypeError, ValueError) as err:
             raise PolicyError(f"{origin} is a truncated or corrupt robotime policy file ({err!r}); {fix}") from None
-        if layout != ACTION_LAYOUT:
-            raise PolicyError(f"{origin} acts with the action layout {layout}; this robotime speaks {ACTION_LAYOUT}")
+        try:
+            network = dataclasses.replace(network, action=ActionLayout.from_json(layout))
+        except ValueError as err:
+            raise PolicyError(f"{origin}: {err}") from None
         try:
             return cls(spec, network, params, normalizer, previous_action, source)
         except PolicyError as err:
@@ -223,8 +250,9 @@ class Policy:
         source = {"method": config.method, "task": config.task, "triplet": config.triplet,
                   "teacher": config.teacher, "seed": config.seed, "budget": config.budget,
                   "gradient_steps": int(checkpoint["state"]["step"]), "run": str(run_dir)}
-        return cls(spec, NetworkConfig(hidden_sizes=config.hidden), params, ObsNormalizer.load(needed[2]),
-                   config.student_previous_action, source)
+        layout = ActionLayout.from_json(learner["action"]) if "action" in learner else STACKING
+        return cls(spec, NetworkConfig(hidden_sizes=config.hidden, action=layout), params,
+                   ObsNormalizer.load(needed[2]), config.student_previous_action, source)
 
 
 def load_policy(path: str | Path, env: Any = None) -> Policy:
@@ -239,4 +267,5 @@ def load_policy(path: str | Path, env: Any = None) -> Policy:
         policy = Policy.from_bytes(path.read_bytes(), origin=str(path))
     if env is not None:
         policy.check_observation_space(env.observation_space)
+        policy.check_action_space(env)
     return policy

@@ -5,10 +5,15 @@ import json
 import os
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.wrappers import TimeLimit
 
 from robotime.config import RunConfig
+from robotime.data.episodes import EpisodeStore
+from robotime.distributions import ActionDistribution, ActionLayout
+from robotime.policy import load_policy
 from robotime.run.loop import train
 
 PINNED = Path(__file__).parent / "data" / "pinned_runs.json"
@@ -36,3 +41,102 @@ def test_a_short_stacking_run_has_the_metrics_it_had_before_layouts_were_general
     assert got.keys() == want.keys()
     for key, value in want.items():
         assert got[key] == pytest.approx(value, rel=1e-4, abs=1e-5), key
+
+
+class Reach(gym.Env):
+    """A point in ``dims`` dimensions that must reach a target: observations ``position`` and
+    ``target``; actions move the point, in [-0.5, 0.5] per dimension (so robotime rescales
+    them), then, with ``gripper``, a gripper class the task ignores."""
+
+    def __init__(self, dims: int, gripper: bool = False):
+        self.dims, self.gripper = dims, gripper
+        box = gym.spaces.Box(-1.0, 1.0, (dims,), np.float32)
+        self.observation_space = gym.spaces.Dict({"position": box, "target": box})
+        if gripper:  # a gripper's layout keeps its arm in [-1, 1] (run/contract.py)
+            self.action_layout = ActionLayout(arm_dims=dims, gripper=True)
+            self.action_space = gym.spaces.Box(np.float32([-1.0] * dims + [0.0]), np.ones(dims + 1, np.float32))
+        else:
+            self.action_space = gym.spaces.Box(-0.5, 0.5, (dims,), np.float32)
+
+    def _obs(self) -> dict:
+        return {"position": self.position.copy(), "target": self.target.copy()}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.position = self.np_random.uniform(-1, 1, self.dims).astype(np.float32)
+        self.target = self.np_random.uniform(-1, 1, self.dims).astype(np.float32)
+        return self._obs(), {}
+
+    def step(self, action):
+        step = np.asarray(action[: self.dims], np.float32) * (0.5 if self.gripper else 1.0)
+        self.position = np.clip(self.position + step, -1, 1).astype(np.float32)
+        reached = float(np.linalg.norm(self.position - self.target) < 0.2)
+        return self._obs(), reached, False, False, {}
+
+
+class Pointing:
+    """A teacher of ``Reach``: towards the target, in the policy's [-1, 1] units."""
+
+    def __init__(self, layout: ActionLayout):
+        self.layout = layout
+
+    def __call__(self, obs):
+        gap = np.clip(2.0 * (obs["target"] - obs["position"]), -1, 1).astype(np.float32)
+        n = len(gap)
+        logits = np.tile(np.float32([[1.0, -1.0]]), (n, 1)) if self.layout.gripper else np.zeros((n, 0), np.float32)
+        return ActionDistribution(gap, np.full_like(gap, 0.1), logits)
+
+
+@pytest.mark.parametrize("dims, gripper, method", [(3, False, "bc"), (3, False, "r-crr"), (2, False, "r-mpo"),
+                                                   (7, True, "r-crr")])
+def test_an_arm_of_any_size_with_or_without_a_gripper_trains_end_to_end(tmp_path, dims, gripper, method):
+    layout = ActionLayout(dims, gripper)
+    config = RunConfig(method=method, budget=4, offline_fraction=1.0 if method == "bc" else 0.5, offline_updates=50,
+                       updates_per_step=1.0, hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2,
+                       eval_episodes_during=1, offline_eval_every=25, eval_every=100)
+    result = train(config, tmp_path / "run", env=TimeLimit(Reach(dims, gripper), 12), teacher=Pointing(layout),
+                   show_progress=False)
+    assert result["episodes_used"] == 4 and result["task"] == "Reach"
+    stores = [EpisodeStore(tmp_path / "run" / d) for d in ("offline", "online") if (tmp_path / "run" / d).exists()]
+    for store in (s for s in stores if len(s)):
+        episode = store.load(store.indices()[0])[0]
+        assert store.layout == layout and episode["actions"].shape == (12, layout.action_dims)
+        assert episode["behaviour"]["gripper_logits"].shape == (12, layout.gripper_classes)
+    policy = load_policy(tmp_path / "run")
+    obs, _ = Reach(dims, gripper).reset(seed=1)
+    for acting in (policy.act(obs), policy.act(obs, deterministic=False), policy.controller("switch")(obs)):
+        assert acting.shape == (layout.action_dims,) and np.all(np.abs(acting[:dims]) <= 1.0)
+    in_env = load_policy(tmp_path / "run", env=Reach(dims, gripper))  # acts in the environment's own bounds
+    bound = 1.0 if gripper else 0.5
+    np.testing.assert_allclose(in_env.act(obs)[:dims], bound * policy.act(obs)[:dims], atol=1e-6)
+    assert np.array_equal(in_env.act(obs)[dims:], policy.act(obs)[dims:])
+    with pytest.raises(ValueError, match="the environment's actions are"):
+        load_policy(tmp_path / "run", env=Reach(dims, not gripper))
+    saved = load_policy(policy.save(tmp_path / "reach.policy"))
+    assert saved.digest == policy.digest and saved.network.action == layout
+    np.testing.assert_allclose(saved.distribution(obs).mean, policy.distribution(obs).mean, atol=1e-6)
+
+
+def test_a_student_imitates_a_teacher_of_three_continuous_dimensions(tmp_path):
+    layout = ActionLayout(3, gripper=False)
+    config = RunConfig(method="bc", budget=30, offline_fraction=1.0, offline_updates=1500, hidden=(64, 64),
+                       batch_size=64, eval_episodes=20, offline_eval_every=1500)
+    result = train(config, tmp_path / "run", env=TimeLimit(Reach(3), 12), teacher=Pointing(layout),
+                   show_progress=False)
+    assert result["teacher_success"] >= 0.9
+    assert result["final_success"] >= result["teacher_success"] - 0.15
+
+
+def test_without_a_gripper_a_distribution_is_its_gaussian_part():
+    rng = np.random.default_rng(0)
+    mean, std = rng.uniform(-1, 1, (6, 3)).astype(np.float32), rng.uniform(0.1, 0.5, (6, 3)).astype(np.float32)
+    logits = rng.normal(size=(6, 2)).astype(np.float32)
+    with_gripper = ActionDistribution(mean, std, logits)
+    without = ActionDistribution(mean, std, np.zeros((6, 0), np.float32))
+    assert without.layout == ActionLayout(3, gripper=False) and with_gripper.layout == ActionLayout(3, gripper=True)
+    actions = with_gripper.sample(rng)
+    gripper_term = np.log(np.exp(logits) / np.exp(logits).sum(-1, keepdims=True))[np.arange(6), actions[:, 3].astype(int)]
+    np.testing.assert_allclose(without.log_prob(actions[:, :3]), with_gripper.log_prob(actions) - gripper_term, rtol=1e-5)
+    assert np.array_equal(without.mode(), np.clip(mean, -1, 1)) and without.sample(rng).shape == (6, 3)
+    with pytest.raises(ValueError, match="gripper_logits must have shape"):
+        ActionDistribution(mean, std, np.zeros((6, 3), np.float32))

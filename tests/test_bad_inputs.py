@@ -16,6 +16,7 @@ import pytest
 
 from robotime.cli import main
 from robotime.config import RunConfig
+from robotime.distributions import ActionLayout
 
 DOC = Path(__file__).parents[1] / "docs" / "bad-inputs.md"
 ROW = re.compile(r"^\| `([a-z0-9-]+)` \| (.*?) \| (.*?) \|$", re.M)
@@ -120,7 +121,10 @@ CASES: dict[str, Callable[[], str]] = {
     "cli-import-minari": lambda: _cli("import-minari", "me/none-v0", "--out", "store"),
     "cli-upgrade-config": lambda: (Path("empty").mkdir(), _cli("upgrade-config", "empty"))[1],
     "env-no-time-limit": lambda: _error(lambda: _check(_env(limit=None))),
-    "env-action-space": lambda: _error(lambda: _check(_env(action_space=gym.spaces.Box(-1, 1, (3,), np.float32)))),
+    "env-action-space": lambda: _error(lambda: _check(_env(action_space=gym.spaces.Discrete(3)))),
+    "env-action-bounds": lambda: _error(lambda: _check(_env(action_space=gym.spaces.Box(-np.inf, np.inf, (3,))))),
+    "env-action-layout": lambda: _error(lambda: _check(_env(action_space=gym.spaces.Box(-1, 1, (3,)),
+                                                            action_layout=ActionLayout(arm_dims=3, gripper=True)))),
     "env-observation-space": lambda: _error(lambda: _check(_env(observation_space=gym.spaces.Discrete(3)))),
     "env-reward": lambda: _error(lambda: _check(_env(info={}, step=lambda self, a: (
         self.observation_space.sample(), [0.0, 1.0], False, False, {})))),

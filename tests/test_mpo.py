@@ -6,6 +6,7 @@ import numpy as np
 import optax
 
 from robotime.agents import mpo
+from robotime.distributions import ARM_DIMS
 
 CONFIG = mpo.MpoConfig()
 
@@ -44,7 +45,7 @@ def test_learned_temperature_holds_the_e_step_kl_at_epsilon():
     q = jnp.asarray(rng.normal(0.0, 3.0, (32, 20)), jnp.float32)  # known Q-values of 20 samples per state
     target = online = _policy(0.0, 0.5, [0.0, 0.0], 32)
     actions = jnp.zeros((32, 20, 5))
-    duals = mpo.init_duals(CONFIG)
+    duals = mpo.init_duals(CONFIG, ARM_DIMS)
     opt = optax.adam(0.05)
     opt_state = opt.init(duals)
 
@@ -74,7 +75,7 @@ def test_m_step_multipliers_keep_the_kls_within_their_bounds():
     ], axis=-1)
     q = 10.0 * jnp.sum(actions[..., :4], axis=-1)  # the further in +x,y,z,yaw the better
     params = {"mean": jnp.zeros((b, 4)), "log_std": jnp.log(jnp.full((b, 4), 0.3)), "logits": jnp.array([[1.0, -1.0]] * b)}
-    duals = mpo.init_duals(config)
+    duals = mpo.init_duals(config, ARM_DIMS)
     opt = optax.adam(1e-2)
     state = opt.init((params, duals))
 
@@ -109,7 +110,7 @@ def _std_kl_after(config: mpo.MpoConfig, steps: int) -> float:
     actions = jnp.concatenate([arm, jnp.zeros((b, n, 1))], axis=-1)
     q = -10.0 * jnp.sum(arm**2, axis=-1)
     params = {"mean": jnp.zeros((b, 4)), "log_std": jnp.log(jnp.full((b, 4), 0.5))}
-    duals = mpo.init_duals(config)
+    duals = mpo.init_duals(config, ARM_DIMS)
     opt = optax.adam(1e-3)
     dual_opt = optax.adam(config.dual_learning_rate)
     state, dual_state = opt.init(params), dual_opt.init(duals)

@@ -14,6 +14,7 @@ import pytest
 
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
+from robotime.distributions import ActionLayout
 from robotime.run.budget import updates_due
 from robotime.run.loop import Run, load_trained, train
 
@@ -330,14 +331,19 @@ def test_an_environment_without_a_time_limit_is_refused_before_anything_is_colle
 
 
 class _Still:
-    """A teacher for any observations: the arm still, the gripper open."""
+    """A teacher for any observations: the arm still, the gripper (if any) open."""
+
+    def __init__(self, layout=None):
+        from robotime.distributions import STACKING
+
+        self.layout = layout or STACKING
 
     def __call__(self, obs):
         from robotime.distributions import ActionDistribution
 
-        n = len(next(iter(obs.values())))
-        return ActionDistribution(np.zeros((n, 4), np.float32), np.full((n, 4), 0.3, np.float32),
-                                  np.tile(np.float32([[2.0, -2.0]]), (n, 1)))
+        n, d = len(next(iter(obs.values()))), self.layout.arm_dims
+        logits = np.tile(np.float32([[2.0, -2.0]]), (n, 1)) if self.layout.gripper else np.zeros((n, 0), np.float32)
+        return ActionDistribution(np.zeros((n, d), np.float32), np.full((n, d), 0.3, np.float32), logits)
 
 
 def test_an_environment_with_box_observations_is_read_as_one_state_key(tmp_path):
@@ -362,7 +368,7 @@ def test_an_environment_with_box_observations_is_read_as_one_state_key(tmp_path)
 
 @pytest.mark.parametrize("breaks, message", [
     ("reward", "gave the reward \\[0.0, 0.0\\]; robotime reads one number per step"),
-    ("actions", "Box action space of shape \\(5,\\)"),
+    ("actions", "action_layout .* does not fit its action space Box\\(-1.0, 1.0, \\(7,\\)"),
     ("observations", "observations as a Dict"),
 ])
 def test_an_environment_that_breaks_the_contract_is_refused_before_anything_is_collected(tmp_path, breaks, message):
@@ -430,10 +436,10 @@ def test_an_environment_with_only_a_reward_and_is_success_gets_the_rest_from_the
     from gymnasium.wrappers import TimeLimit
 
     class Plain(gym.Env):
-        """Gymnasium-Robotics' way: the reward, and success as info['is_success']."""
+        """Gymnasium-Robotics' way: the reward, success as info['is_success'], continuous actions only."""
 
         observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
-        action_space = gym.spaces.Box(-1, 1, (5,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (4,), np.float32)
 
         def reset(self, *, seed=None, options=None):
             self.t = 0
@@ -444,7 +450,7 @@ def test_an_environment_with_only_a_reward_and_is_success_gets_the_rest_from_the
             return np.zeros(3, np.float32), float(self.t >= 3), False, False, {"is_success": np.float32(self.t >= 5)}
 
     result = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "run",
-                   env=TimeLimit(Plain(), 8), teacher=_Still(), show_progress=False)
+                   env=TimeLimit(Plain(), 8), teacher=_Still(ActionLayout(4, gripper=False)), show_progress=False)
     assert (result["task"], result["triplet"], result["teacher"]) == ("Plain", None, "_Still")  # what ran, not ministack
     episode = EpisodeStore(tmp_path / "run" / "offline").load(0)[0]
     assert list(episode["rewards"]) == [0, 0, 1, 1, 1, 1, 1, 1]  # the sparse reward is the env's reward

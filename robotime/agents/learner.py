@@ -37,6 +37,7 @@ import numpy as np
 import optax
 
 from robotime import distributions
+from robotime.distributions import STACKING, ActionLayout
 from robotime.agents import critic as critic_lib
 from robotime.agents import mpo
 from robotime.agents.methods import Method, get_method, sample_prior
@@ -125,9 +126,9 @@ class Learner:
 
     - ``init(rng) -> LearnerState``
     - ``update(state, batch, rng) -> (state, metrics)`` (jit): one gradient step.
-    - ``act(state.actor_params, obs, rng) -> (actions (B, 5), dist params)`` (jit):
+    - ``act(state.actor_params, obs, rng) -> (actions (B, action_dims), dist params)`` (jit):
       sampled actions and the distribution to store as the step's behaviour.
-    - ``mode_action(state.actor_params, obs) -> (B, 5)`` (jit): evaluation action.
+    - ``mode_action(state.actor_params, obs) -> (B, action_dims)`` (jit): evaluation action.
     - ``distribution(state.actor_params, obs) -> params`` (jit): the policy's action distribution.
     - ``state_to_bytes(state)`` / ``state_from_bytes(data)``: checkpoints.
 
@@ -145,6 +146,7 @@ class Learner:
         self.config = config or LearnerConfig()
         self.spec = make_obs_spec(obs_spec, obs_keys)
         self.atoms = self.config.network.atoms()
+        self.layout = self.config.network.action
         self.actor = Actor(self.spec, self.config.network)
         self.critic = Critic(self.spec, self.config.network)
         self._actor_opt = _optimizer(self.config.actor_learning_rate, self.config.max_grad_norm)
@@ -161,13 +163,13 @@ class Learner:
         actor_params = self.actor.init(actor_key, obs)
         critic_params = target = critic_opt_state = None
         if self.method.needs_critic:
-            critic_params = self.critic.init(critic_key, obs, jnp.zeros((1, 1, distributions.ACTION_DIMS)))
+            critic_params = self.critic.init(critic_key, obs, jnp.zeros((1, 1, self.layout.action_dims)))
             target = jax.tree.map(jnp.copy, critic_params)
             critic_opt_state = self._critic_opt.init(critic_params)
         target_actor = jax.tree.map(jnp.copy, actor_params) if self.method.needs_target_actor else None
         duals = dual_opt_state = None
         if self.method.kl_constrained:
-            duals = mpo.init_duals(self.config.mpo)
+            duals = mpo.init_duals(self.config.mpo, self.layout.arm_dims)
             dual_opt_state = self._dual_opt.init(duals)
         return LearnerState(
             step=jnp.zeros((), jnp.int32),
@@ -183,7 +185,7 @@ class Learner:
 
     # ---------------------------------------------------------------- acting
     def _act(self, actor_params: Params, obs: Mapping[str, Array], rng: Array) -> tuple[Array, dict[str, Array]]:
-        """Sampled actions ``(B, 5)`` and the distribution params to store as behaviour."""
+        """Sampled actions ``(B, action_dims)`` and the distribution params to store as behaviour."""
         _check_obs(obs, self.spec, "obs")
         dist = self.actor.apply(actor_params, obs)
         return sample_actions(dist, rng, 1)[:, 0], dist
@@ -194,7 +196,7 @@ class Learner:
         return self.actor.apply(actor_params, obs)
 
     def _mode_action(self, actor_params: Params, obs: Mapping[str, Array]) -> Array:
-        """The deterministic (evaluation) action ``(B, 5)``."""
+        """The deterministic (evaluation) action ``(B, action_dims)``."""
         return distributions.mode(self._distribution(actor_params, obs), xp=jnp)
 
     # ---------------------------------------------------------------- learning
@@ -204,8 +206,9 @@ class Learner:
             raise ValueError(f"method {self.method.name!r} needs batch entries {missing}; the batch has {sorted(batch)}")
         _check_obs(batch["obs"], self.spec, "batch['obs']")
         size = batch["obs"][self.spec[0].key].shape[0]
-        if "actions" in self.method.batch_keys and batch["actions"].shape != (size, distributions.ACTION_DIMS):
-            raise ValueError(f"batch['actions'] must be ({size}, {distributions.ACTION_DIMS}); got {batch['actions'].shape}")
+        dims = self.layout.action_dims
+        if "actions" in self.method.batch_keys and batch["actions"].shape != (size, dims):
+            raise ValueError(f"batch['actions'] must be ({size}, {dims}); got {batch['actions'].shape}")
         if self.method.needs_critic:
             _check_obs(batch["next_obs"], self.spec, "batch['next_obs']")
             for k in ("returns", "bootstrap_discount"):
@@ -214,6 +217,9 @@ class Learner:
         for k in ("behaviour", "teacher"):
             if k in self.method.batch_keys and set(batch[k]) != set(distributions.PARAM_KEYS):
                 raise ValueError(f"batch[{k!r}] must hold {distributions.PARAM_KEYS}; got {sorted(batch[k])}")
+            if k in self.method.batch_keys and ActionLayout.of(batch[k]) != self.layout:
+                raise ValueError(f"batch[{k!r}] is of the action layout {ActionLayout.of(batch[k])}; this learner's "
+                                 f"is {self.layout}")
 
     def _update(self, state: LearnerState, batch: Mapping[str, Any], rng: Array) -> tuple[LearnerState, dict[str, Array]]:
         """One gradient step on ``batch`` (replay format; entries: ``method.batch_keys`` and ``obs``).
@@ -313,7 +319,10 @@ class Learner:
 
     # ---------------------------------------------------------------- checkpoints
     def _identity(self) -> str:
-        return json.dumps({"method": self.method.name, "obs": [[f.key, list(f.shape), f.dtype] for f in self.spec]})
+        identity: dict[str, Any] = {"method": self.method.name, "obs": [[f.key, list(f.shape), f.dtype] for f in self.spec]}
+        if self.layout != STACKING:  # the stacking tasks' checkpoints were written before layouts were general
+            identity["action"] = self.layout.to_json()
+        return json.dumps(identity)
 
     def state_to_bytes(self, state: LearnerState) -> bytes:
         """Serialise a state (flax msgpack), tagged with this learner's method and obs spec."""

@@ -47,7 +47,7 @@ import numpy as np
 
 from robotime.agents.networks import actions_from_noise, sample_actions, signed_uniform
 from robotime.agents.objective import WEIGHT_RULES, WeightRule
-from robotime.distributions import ACTION_DIMS, PARAM_KEYS
+from robotime.distributions import PARAM_KEYS, ActionLayout
 
 Array = jax.Array
 DataSource = Literal["D", "B", "D+B", "scheduled"]
@@ -207,7 +207,7 @@ def sample_prior(
     num_samples: int,
     target: Mapping[str, Array] | None = None,
 ) -> Array:
-    """Actions of the method's prior per state: ``(B, K, 5)``, K = 1 for "behaviour_actions" else N.
+    """Actions of the method's prior per state: ``(B, K, action_dims)``, K = 1 for "behaviour_actions" else N.
 
     ``current`` / ``target``: the current and the target policy's (gradient-stopped)
     distributions at the batch states (``target`` only for a "target" prior).
@@ -223,10 +223,11 @@ def sample_prior(
     if method.beta == 0.0:
         return sample_actions(base, rng, num_samples)
     teacher = batch["teacher"]
-    noise = signed_uniform(rng, base["mean"].shape[:-1] + (num_samples, ACTION_DIMS + 1))
-    from_teacher = 0.5 * (noise[..., ACTION_DIMS] + 1.0) < method.beta
+    dims = ActionLayout.of(base).action_dims
+    noise = signed_uniform(rng, base["mean"].shape[:-1] + (num_samples, dims + 1))
+    from_teacher = 0.5 * (noise[..., dims] + 1.0) < method.beta
     mixed = {k: jnp.where(from_teacher[..., None], teacher[k][:, None], base[k][:, None]) for k in PARAM_KEYS}
-    return actions_from_noise(mixed, noise[..., :ACTION_DIMS])
+    return actions_from_noise(mixed, noise[..., :dims])
 
 
 AWAC = AwacSchedule()

@@ -15,7 +15,8 @@ target policy pi_k (mean mu_k, std sigma_k, gripper logits l_k):
   KL_std = KL(N(mu_k, sigma_k) || N(mu_k, sigma_theta))
          = log(sigma_theta / sigma_k) + sigma_k^2 / (2 sigma_theta^2) - 1/2,
   each per arm dimension (``per_dimension``) or summed, and
-  KL_gripper = KL(Cat(l_k) || Cat(l_theta)) for the gripper, which has no decoupling;
+  KL_gripper = KL(Cat(l_k) || Cat(l_theta)) for the gripper, which has no decoupling
+  (an action layout without a gripper has no gripper term and no gripper constraint);
 - each KL has its own Lagrange multiplier alpha, learned by the dual
   ``alpha * (epsilon - KL)`` while the policy minimises ``alpha * KL``.
 
@@ -33,8 +34,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import rlax
-
-from robotime import distributions
 
 Array = jax.Array
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -73,8 +72,8 @@ class MpoDuals(NamedTuple):
     """Unconstrained dual variables (softplus gives the temperature and multipliers)."""
 
     temperature: Array  # ()
-    alpha_mean: Array  # (ARM_DIMS,) or ()
-    alpha_std: Array  # (ARM_DIMS,) or ()
+    alpha_mean: Array  # (arm_dims,) or ()
+    alpha_std: Array  # (arm_dims,) or ()
     alpha_gripper: Array  # ()
 
 
@@ -87,8 +86,8 @@ def _project(x: Array) -> Array:
     return jax.nn.softplus(x) + MIN_DUAL
 
 
-def init_duals(config: MpoConfig) -> MpoDuals:
-    shape = (distributions.ARM_DIMS,) if config.per_dimension else ()
+def init_duals(config: MpoConfig, arm_dims: int) -> MpoDuals:
+    shape = (arm_dims,) if config.per_dimension else ()
     return MpoDuals(
         temperature=jnp.asarray(_softplus_inverse(config.init_temperature), jnp.float32),
         alpha_mean=jnp.full(shape, _softplus_inverse(config.init_alpha_mean), jnp.float32),
@@ -109,25 +108,31 @@ def _gaussian_log_prob(x: Array, mean: Array, std: Array) -> Array:
 def decoupled_log_probs(online: Mapping[str, Array], target: Mapping[str, Array], actions: Array) -> Array:
     """log N(a; mu_theta, sigma_k) + log N(a; mu_k, sigma_theta) + log Cat(g; l_theta), ``(B, N)``.
 
-    ``online`` / ``target``: distribution params ``(B, .)``; ``actions (B, N, 5)``.
+    ``online`` / ``target``: distribution params ``(B, .)``; ``actions (B, N, action_dims)``.
     """
     on = {k: v[:, None] for k, v in online.items()}
     tg = {k: v[:, None] for k, v in target.items()}
-    arm = actions[..., : distributions.ARM_DIMS]
+    d = online["mean"].shape[-1]
+    arm = actions[..., :d]
     mean_part = _gaussian_log_prob(arm, on["mean"], tg["std"])
     std_part = _gaussian_log_prob(arm, tg["mean"], on["std"])
-    grip = actions[..., distributions.ARM_DIMS].astype(jnp.int32)
+    if online["gripper_logits"].shape[-1] == 0:
+        return jnp.sum(mean_part + std_part, axis=-1)
+    grip = actions[..., d].astype(jnp.int32)
     log_p = jax.nn.log_softmax(on["gripper_logits"], axis=-1)
     grip_part = jnp.take_along_axis(log_p, grip[..., None], axis=-1)[..., 0]
     return jnp.sum(mean_part + std_part, axis=-1) + grip_part
 
 
 def decoupled_kls(online: Mapping[str, Array], target: Mapping[str, Array]) -> tuple[Array, Array, Array]:
-    """(KL_mean, KL_std) per arm dimension ``(B, 4)`` and KL_gripper ``(B,)`` from the target."""
+    """(KL_mean, KL_std) per arm dimension ``(B, arm_dims)`` and KL_gripper ``(B,)`` (zeros
+    without a gripper) from the target."""
     mu, sigma = online["mean"], online["std"]
     mu_k, sigma_k = target["mean"], target["std"]
     kl_mean = 0.5 * ((mu - mu_k) / sigma_k) ** 2
     kl_std = jnp.log(sigma / sigma_k) + 0.5 * (sigma_k / sigma) ** 2 - 0.5
+    if online["gripper_logits"].shape[-1] == 0:
+        return kl_mean, kl_std, jnp.zeros(mu.shape[:-1])
     log_p_k = jax.nn.log_softmax(target["gripper_logits"], axis=-1)
     log_p = jax.nn.log_softmax(online["gripper_logits"], axis=-1)
     kl_gripper = jnp.sum(jnp.exp(log_p_k) * (log_p_k - log_p), axis=-1)
@@ -145,7 +150,7 @@ def mpo_loss(
     """Policy + dual loss of one MPO step (E-step and constrained M-step), batch mean.
 
     ``online``: the learning policy's params at the states ``(B, .)`` (gradients flow);
-    ``target``: pi_k's params (constants); ``prior_actions (B, N, 5)`` drawn from the
+    ``target``: pi_k's params (constants); ``prior_actions (B, N, action_dims)`` drawn from the
     prior (pi_k, or its mixture with the teacher for R-MPO); ``q_prior (B, N)`` their
     Q-values (constants); ``duals``: gradients flow into them through the dual terms.
     """
@@ -157,8 +162,10 @@ def mpo_loss(
     constraints = [
         (kl_mean, rlax.LagrangePenalty(duals.alpha_mean, jnp.asarray(config.epsilon_mean, f32), config.per_dimension)),
         (kl_std, rlax.LagrangePenalty(duals.alpha_std, jnp.asarray(config.epsilon_std, f32), config.per_dimension)),
-        (kl_gripper, rlax.LagrangePenalty(duals.alpha_gripper, jnp.asarray(config.epsilon_gripper, f32))),
     ]
+    if online["gripper_logits"].shape[-1]:
+        constraints.append((kl_gripper, rlax.LagrangePenalty(duals.alpha_gripper,
+                                                             jnp.asarray(config.epsilon_gripper, f32))))
     loss, out = rlax.mpo_loss(
         sample_log_probs=decoupled_log_probs(online, target, prior_actions),
         sample_q_values=jax.lax.stop_gradient(q_prior),

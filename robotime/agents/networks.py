@@ -14,11 +14,12 @@ example privileged object poses in a vision student's batch) are ignored.
 Actor head: the parameters of the shared action distribution
 (``robotime.distributions``): ``mean = tanh(.)`` so the mean, and thus the mode, lies
 inside the action bounds [-1, 1]; ``std = min_std + softplus(. + c)`` with ``c`` chosen
-so that the initial std is ``init_std``; two gripper logits.
+so that the initial std is ``init_std``; two gripper logits, or none for a layout
+without a gripper (``NetworkConfig.action``).
 
 Critic head: logits over a categorical support of ``num_atoms`` atoms in
 [v_min, v_max]. The state is encoded once, ``(B, F)``, and the head is evaluated on
-``K`` actions per state, ``(B, K, 5) -> (B, K, num_atoms)``. Its first layer is a dense
+``K`` actions per state, ``(B, K, action_dims) -> (B, K, num_atoms)``. Its first layer is a dense
 layer on ``concat(features, action)`` written as ``W_s f + W_a a`` so that the state
 part is computed once per state, not once per action. The head is where most of an
 update's time goes (B x (1 + N + M) rows: batch action, N prior samples, M next
@@ -49,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robotime.distributions import ARM_DIMS, GRIPPER_CLASSES
+from robotime.distributions import STACKING, ActionLayout
 
 Array = jax.Array
 DistParams = dict[str, Array]
@@ -119,7 +120,8 @@ class NetworkConfig:
     the action-dependent critic layers; ``camera_channels``: stride-2 3x3 convs per
     camera (64x64 -> 4x4 with four), then a dense layer of ``camera_features``;
     ``min_std`` / ``init_std``: floor and initial value of the arm std;
-    ``v_min``, ``v_max``, ``num_atoms``: the critic's categorical support.
+    ``v_min``, ``v_max``, ``num_atoms``: the critic's categorical support; ``action``: the
+    action layout the actor's head speaks.
     """
 
     hidden_sizes: tuple[int, ...] = (256, 256)
@@ -131,6 +133,7 @@ class NetworkConfig:
     v_min: float = 0.0
     v_max: float = 100.0
     num_atoms: int = 48
+    action: ActionLayout = STACKING
 
     def __post_init__(self) -> None:
         if not self.hidden_sizes or not self.critic_head_sizes:
@@ -200,16 +203,17 @@ class Actor(nn.Module):
     def __call__(self, obs: Mapping[str, Array]) -> DistParams:
         h = ObservationEncoder(self.spec, self.config)(obs)
         small = nn.initializers.variance_scaling(1e-4, "fan_in", "uniform")
-        out = nn.Dense(2 * ARM_DIMS + GRIPPER_CLASSES, kernel_init=small, name="dist")(h)
-        mean = jnp.tanh(out[..., :ARM_DIMS])
+        d = self.config.action.arm_dims
+        out = nn.Dense(2 * d + self.config.action.gripper_classes, kernel_init=small, name="dist")(h)
+        mean = jnp.tanh(out[..., :d])
         offset = float(np.log(np.expm1(self.config.init_std - self.config.min_std)))  # softplus^-1
-        std = self.config.min_std + nn.softplus(out[..., ARM_DIMS : 2 * ARM_DIMS] + offset)
-        logits = out[..., 2 * ARM_DIMS :]
+        std = self.config.min_std + nn.softplus(out[..., d : 2 * d] + offset)
+        logits = out[..., 2 * d :]
         return {"mean": mean, "std": std, "gripper_logits": logits}
 
 
 class Critic(nn.Module):
-    """Distributional Q(s, a): ``encode(obs) -> (B, F)``, ``head(features, actions (B, K, 5)) -> (B, K, A)``."""
+    """Distributional Q(s, a): ``encode(obs) -> (B, F)``, ``head(features, actions (B, K, action_dims)) -> (B, K, A)``."""
 
     spec: ObsSpec
     config: NetworkConfig
@@ -246,22 +250,25 @@ def signed_uniform(rng: Array, shape: tuple[int, ...]) -> Array:
 
 
 def actions_from_noise(dist: Mapping[str, Array], noise: Array) -> Array:
-    """Actions from distribution params ``(..., .)`` and ``signed_uniform`` noise ``(..., 5)``.
+    """Actions from distribution params ``(..., .)`` and ``signed_uniform`` noise ``(..., action_dims)``.
 
     Same law as ``ActionDistribution.sample``: arm = clip(mean + std * sqrt(2) erfinv(u), -1, 1)
     (a clipped Gaussian), gripper class 1 (close) when (u + 1) / 2 < softmax(logits)[1].
     One noise array per draw keeps the update to one random-number kernel per sampler.
     """
-    eps = np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(noise[..., :ARM_DIMS])
+    d = dist["mean"].shape[-1]
+    eps = np.float32(np.sqrt(2.0)) * jax.lax.erf_inv(noise[..., :d])
     arm = jnp.clip(dist["mean"] + dist["std"] * eps, -1.0, 1.0)
     logits = dist["gripper_logits"]
+    if logits.shape[-1] == 0:
+        return arm
     p_close = jax.nn.sigmoid(logits[..., 1] - logits[..., 0])
-    grip = (0.5 * (noise[..., ARM_DIMS] + 1.0) < p_close).astype(arm.dtype)
+    grip = (0.5 * (noise[..., d] + 1.0) < p_close).astype(arm.dtype)
     return jnp.concatenate([arm, grip[..., None]], axis=-1)
 
 
 def sample_actions(dist: Mapping[str, Array], rng: Array, num_samples: int) -> Array:
-    """Draw ``num_samples`` actions per distribution: params ``(..., .)`` -> ``(..., N, 5)``."""
+    """Draw ``num_samples`` actions per distribution: params ``(..., .)`` -> ``(..., N, action_dims)``."""
     per_sample = {k: v[..., None, :] for k, v in dist.items()}
-    noise = signed_uniform(rng, dist["mean"].shape[:-1] + (num_samples, ARM_DIMS + 1))
+    noise = signed_uniform(rng, dist["mean"].shape[:-1] + (num_samples, ActionLayout.of(dist).action_dims))
     return actions_from_noise(per_sample, noise)

@@ -2,7 +2,7 @@
 
     J(pi_theta; pi_prior) = E_{s ~ D, a ~ pi_prior}[ w(s, a) log pi_theta(a | s) ]
 
-estimated with ``N`` prior samples per state: ``prior_actions (B, N, 5)`` with
+estimated with ``N`` prior samples per state: ``prior_actions (B, N, action_dims)`` with
 Q-values ``q_prior (B, N)``. A method chooses the data D, the prior and the weight
 rule ``w``:
 
@@ -75,7 +75,7 @@ def eqw_loss(policy: Mapping[str, Array], prior_actions: Array, weights: Array) 
     """Negated Monte Carlo estimate of Eq. (eqw): -mean_{s, j} w(s, a_j) log pi(a_j | s).
 
     ``policy``: the current policy's distribution parameters at the states, ``(B, .)``;
-    ``prior_actions (B, N, 5)``; ``weights (B, N)`` (gradient stopped here).
+    ``prior_actions (B, N, action_dims)``; ``weights (B, N)`` (gradient stopped here).
     """
     per_sample = {k: v[:, None] for k, v in policy.items()}
     log_probs = distributions.log_prob(per_sample, prior_actions, xp=jnp)

@@ -39,7 +39,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from robotime.distributions import ACTION_DIMS, PARAM_KEYS, param_shapes
+from robotime.distributions import PARAM_KEYS, STACKING, ActionLayout
 
 SPEC_FILE = "store.json"
 STEP_KEYS = ("rewards", "shaped_rewards", "discounts")
@@ -110,9 +110,23 @@ def normalise_spec(spec: Mapping[str, Any]) -> dict[str, Any]:
             np.dtype(entry["dtype"])
         except TypeError as e:
             raise StoreError(f"spec['obs'][{key!r}]['dtype'] = {entry['dtype']!r} is not a numpy dtype") from e
-    if spec.get("action_dims", ACTION_DIMS) != ACTION_DIMS:
-        raise StoreError(f"spec['action_dims'] = {spec['action_dims']}; robotime actions have {ACTION_DIMS} entries")
+    spec_layout(spec)
     return spec
+
+
+def layout_spec(layout: ActionLayout) -> dict[str, Any]:
+    """What a store's spec records of an action layout (``spec_layout`` reads it back)."""
+    return {"action_dims": layout.action_dims} | ({} if layout.gripper else {"gripper": False})
+
+
+def spec_layout(spec: Mapping[str, Any]) -> ActionLayout:
+    """The action layout of a store's spec: ``action_dims`` entries per action, the last of them
+    the gripper's class unless ``gripper`` is false (a spec without them: the stacking tasks')."""
+    dims, gripper = spec.get("action_dims", STACKING.action_dims), spec.get("gripper", True)
+    if not isinstance(gripper, bool) or not isinstance(dims, int) or dims < 1 + gripper:
+        raise StoreError(f"spec['action_dims'] = {dims!r} with spec['gripper'] = {gripper!r}: an action needs at "
+                         "least one continuous entry, and one more for a gripper")
+    return ActionLayout(dims - gripper, gripper)
 
 
 def _check_array(name: str, value: Any, dtype: Any, shape: tuple[int, ...]) -> None:
@@ -136,27 +150,35 @@ def _check_keys(name: str, value: Any, expected: tuple[str, ...]) -> None:
         )
 
 
-def validate_episode(episode: Mapping[str, Any], obs: Mapping[str, Any] | None = None) -> int:
+def validate_episode(episode: Mapping[str, Any], obs: Mapping[str, Any] | None = None,
+                     layout: ActionLayout | None = None) -> int:
     """Check an episode against the team's format and return its length T.
 
     ``obs`` is a spec's ``obs`` entry; without it observation keys, per-step shapes
-    and dtypes are only checked for consistency with T.
+    and dtypes are only checked for consistency with T. ``layout``: the actions' layout;
+    without it, the one of the episode's behaviour distribution.
     """
     _check_keys("", episode, EPISODE_KEYS)
+    if layout is None:
+        _check_keys("['behaviour']", episode["behaviour"], PARAM_KEYS)
+        try:
+            layout = ActionLayout.of(episode["behaviour"])
+        except (IndexError, ValueError) as e:
+            raise EpisodeFormatError(f"episode['behaviour'] does not give an action layout: {e}") from None
     actions = episode["actions"]
     if not isinstance(actions, np.ndarray) or actions.ndim != 2 or len(actions) == 0:
         raise EpisodeFormatError(
-            f"episode['actions'] must be a float32 array of shape (T, {ACTION_DIMS}) with T >= 1, "
+            f"episode['actions'] must be a float32 array of shape (T, {layout.action_dims}) with T >= 1, "
             f"got {getattr(actions, 'shape', type(actions).__name__)}"
         )
     t = len(actions)
-    _check_array("['actions']", actions, np.float32, (t, ACTION_DIMS))
+    _check_array("['actions']", actions, np.float32, (t, layout.action_dims))
     for key in STEP_KEYS:
         _check_array(f"[{key!r}]", episode[key], np.float32, (t,))
     _check_array("['success']", episode["success"], np.bool_, (t,))
     for dist in DIST_KEYS:
         _check_keys(f"[{dist!r}]", episode[dist], PARAM_KEYS)
-        for param, shape in param_shapes().items():
+        for param, shape in layout.param_shapes().items():
             _check_array(f"[{dist!r}][{param!r}]", episode[dist][param], np.float32, (t, *shape))
     observations = episode["obs"]
     if obs is None:
@@ -291,6 +313,7 @@ class EpisodeStore:
     def __init__(self, directory: str | os.PathLike[str], spec: Mapping[str, Any] | None = None) -> None:
         self.directory = Path(directory)
         self.spec = self._open_spec(spec)
+        self.layout = spec_layout(self.spec)
         self._claims: dict[int, int] = {}  # slot -> fd holding the lock on its marker
         self._clean_leftovers()
         partial = self.partial_episodes()
@@ -446,7 +469,7 @@ class EpisodeStore:
         Without ``slot``, the episode fills this store's one ``begin_episode`` slot, or
         a newly claimed one if none is open.
         """
-        validate_episode(episode, self.spec["obs"])
+        validate_episode(episode, self.spec["obs"], self.layout)
         meta_json = _check_meta(meta, self.spec)
         if slot is None:
             if len(self._claims) > 1:
@@ -472,7 +495,7 @@ class EpisodeStore:
             with np.load(path, allow_pickle=False) as z:
                 flat = {key: z[key] for key in z.files}
             episode, meta = unflatten_episode(flat)
-            validate_episode(episode, self.spec["obs"])
+            validate_episode(episode, self.spec["obs"], self.layout)
         except (OSError, EOFError, ValueError, KeyError, TypeError, IndexError, zipfile.BadZipFile, zlib.error) as e:
             raise StoreError(f"{path} is corrupt or incomplete ({type(e).__name__}: {e}). {fix}") from e
         return episode, meta

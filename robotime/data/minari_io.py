@@ -44,10 +44,8 @@ import numpy as np
 from minari.data_collector import EpisodeBuffer
 
 from robotime.data.episodes import DIST_KEYS, EpisodeStore, StoreError
-from robotime.distributions import ARM_DIMS, PARAM_KEYS
+from robotime.distributions import PARAM_KEYS, ActionLayout
 
-ACTION_LOW = np.array([-1.0] * ARM_DIMS + [0.0], np.float32)
-ACTION_HIGH = np.ones(ARM_DIMS + 1, np.float32)
 INFO_STEP_KEYS = ("shaped_rewards", "success", "discounts")
 
 
@@ -81,8 +79,10 @@ def env_spec(spec: Mapping[str, Any]) -> gym.envs.registration.EnvSpec | None:
     return gym.envs.registration.EnvSpec(id=env_id, entry_point=entry_point, kwargs=kwargs)
 
 
-def action_space() -> gym.spaces.Box:
-    return gym.spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+def action_space(layout: ActionLayout) -> gym.spaces.Box:
+    """The continuous dimensions in [-1, 1], then the gripper's class in [0, 1] if there is one."""
+    low = np.array([-1.0] * layout.arm_dims + [0.0] * layout.gripper, np.float32)
+    return gym.spaces.Box(low, np.ones(layout.action_dims, np.float32), dtype=np.float32)
 
 
 def step_infos(episode: Mapping[str, Any]) -> dict[str, np.ndarray]:
@@ -165,7 +165,7 @@ def export_minari(
             [next(stream)],
             env=env_spec(spec),
             observation_space=observation_space(spec["obs"]),
-            action_space=action_space(),
+            action_space=action_space(store.layout),
             algorithm_name=f"robotime:{spec.get('teacher', 'unknown')}",
             author=author,
             author_email=author_email,

@@ -27,19 +27,19 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from robotime.data.episodes import DIST_KEYS, STEP_KEYS, obs_spec, validate_episode
-from robotime.distributions import ACTION_DIMS, param_shapes
+from robotime.distributions import ActionLayout
 
 Batch = dict[str, Any]
 Layout = dict[str, tuple[tuple[int, ...], np.dtype]]  # flat key ("obs/proprio") -> (per-step shape, dtype)
 
 
-def _layout(episode_obs_spec: Mapping[str, Mapping[str, Any]]) -> Layout:
+def _layout(episode_obs_spec: Mapping[str, Mapping[str, Any]], action: ActionLayout) -> Layout:
     layout: Layout = {f"obs/{k}": (tuple(e["shape"]), np.dtype(e["dtype"])) for k, e in episode_obs_spec.items()}
-    layout["actions"] = ((ACTION_DIMS,), np.dtype(np.float32))
+    layout["actions"] = ((action.action_dims,), np.dtype(np.float32))
     for key in STEP_KEYS:
         layout[key] = ((), np.dtype(np.float32))
     for dist in DIST_KEYS:
-        for param, shape in param_shapes().items():
+        for param, shape in action.param_shapes().items():
             layout[f"{dist}/{param}"] = (shape, np.dtype(np.float32))
     return layout
 
@@ -54,7 +54,7 @@ def _empty_batch(layout: Layout, batch_size: int) -> Batch:
             batch["next_obs"][sub] = np.empty((batch_size, *shape), dtype)
         elif sub:
             batch[head][sub] = np.empty((batch_size, *shape), dtype)
-    batch["actions"] = np.empty((batch_size, ACTION_DIMS), np.float32)
+    batch["actions"] = np.empty((batch_size, layout["actions"][0][0]), np.float32)
     batch["returns"] = np.empty((batch_size,), np.float32)
     batch["bootstrap_discount"] = np.empty((batch_size,), np.float32)
     batch["from_offline"] = np.empty((batch_size,), np.bool_)
@@ -90,6 +90,7 @@ class Replay:
         self.capacity = int(capacity)
         self.offline = offline
         self._obs_spec: dict[str, dict[str, Any]] | None = None
+        self._action: ActionLayout | None = None
         self._arrays: dict[str, np.ndarray] = {}
         self._remaining = np.zeros(self.capacity, np.int64)  # T - t at row t; 0 at final rows
         self._step_rows = np.zeros(self.capacity, np.int64)  # ring of the rows of stored steps
@@ -123,11 +124,12 @@ class Replay:
     @property
     def layout(self) -> Layout | None:
         """Per-step shape and dtype of each stored array (flat keys), or None while empty."""
-        return None if self._obs_spec is None else _layout(self._obs_spec)
+        return None if self._obs_spec is None else _layout(self._obs_spec, self._action)
 
     def _allocate(self, episode: Mapping[str, Any]) -> None:
         spec = obs_spec({k: v[0] for k, v in episode["obs"].items()})
-        layout = _layout(spec)
+        action = ActionLayout.of(episode["behaviour"])
+        layout = _layout(spec, action)
         row_bytes = sum(math.prod(shape) * dtype.itemsize for shape, dtype in layout.values())
         total = row_bytes * self.capacity
         if total > 0.9 * _physical_memory():
@@ -137,14 +139,14 @@ class Replay:
                 f"{_physical_memory() / 2**30:.1f} GiB. Lower the capacity."
             )
         self._arrays = {key: np.zeros((self.capacity, *shape), dtype) for key, (shape, dtype) in layout.items()}
-        self._obs_spec = spec
+        self._obs_spec, self._action = spec, action
 
     def add_episode(self, episode: Mapping[str, Any]) -> None:
         """Copy an episode in (team format), evicting the oldest episodes if needed."""
         if self._obs_spec is None:
             validate_episode(episode)
             self._allocate(episode)
-        t = validate_episode(episode, self._obs_spec)
+        t = validate_episode(episode, self._obs_spec, self._action)
         if t + 1 > self.capacity:
             raise ValueError(f"an episode of {t} steps needs {t + 1} rows; this Replay holds {self.capacity}")
         while self._rows + t + 1 > self.capacity:

@@ -8,8 +8,9 @@ import numpy as np
 
 import gymnasium as gym
 
-from robotime.data.episodes import EpisodeStore, episode_success, obs_spec
+from robotime.data.episodes import EpisodeStore, episode_success, layout_spec, obs_spec
 from robotime.progress import progress_bar
+from robotime.run.contract import action_layout
 from robotime.run.actors import rollout, teacher_actor
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, check_teacher
@@ -52,7 +53,7 @@ def dataset_spec(task: str, triplet: str, teacher: str, seed: int, env: gym.Env,
     teacher's, ``robotime.teachers.registry.teacher_version``) and what it holds."""
     return {"task": task, "triplet": str(triplet), "teacher": teacher, "teacher_version": version,
             "policy": "teacher", "seed": seed,
-            "obs": obs_spec(env.observation_space), "action_dims": 5}
+            "obs": obs_spec(env.observation_space), **layout_spec(action_layout(env))}
 
 
 def collect_teacher_episodes(task: str, triplet: str, teacher_name: str, episodes: int, out: str | Path,

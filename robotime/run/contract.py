@@ -4,8 +4,11 @@ one step before anything is collected, so that no robot time goes into a run tha
 - Episodes end: the environment has an ``episode_steps`` attribute, a ``TimeLimit``
   wrapper or a registered ``max_episode_steps``.
 - Observations are a ``Dict`` of arrays; a plain ``Box`` is taken as one key, ``state``.
-- Actions are a ``Box`` of shape ``(5,)``: the arm x, y, z, yaw in [-1, 1], then the gripper
-  class (0 open, 1 close).
+- Actions are a ``Box`` of shape ``(n,)``. Without more, all n dimensions are continuous;
+  bounds other than [-1, 1] are rescaled to it (the policy acts in [-1, 1]). An environment
+  whose last action entry is a gripper's class (0 open, 1 close) says so with an
+  ``action_layout`` attribute, ``ActionLayout(arm_dims=n - 1, gripper=True)``, and keeps its
+  continuous dimensions in [-1, 1] (robotime's stacking tasks do).
 - Rewards and success come from each step's ``info`` where it has them: ``sparse_reward``
   (what the critic learns from; else the step's reward), ``shaped_reward`` (what MPO learns
   from; else the sparse one) and ``success`` (the task is solved at this step; else
@@ -16,10 +19,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.wrappers import TimeLimit, TransformObservation
+from gymnasium.wrappers import RescaleAction, TimeLimit, TransformObservation
 
 from robotime.config import ConfigError
-from robotime.distributions import ACTION_DIMS
+from robotime.distributions import ActionLayout
 
 STATE_KEY = "state"  # the key a Box observation is given
 INFO_KEYS = ("success", "sparse_reward", "shaped_reward")  # what robotime reads of a step's info
@@ -71,23 +74,49 @@ def dict_observations(env: gym.Env) -> gym.Env:
                       "wrap it so that it gives a gymnasium.spaces.Dict")
 
 
+def action_layout(env: gym.Env) -> ActionLayout:
+    """The layout of ``env``'s actions (module docstring); an action space robotime cannot act
+    in is one error naming the fix."""
+    space, declared = env.action_space, getattr(env.unwrapped, "action_layout", None)
+    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
+        raise ConfigError(f"robotime needs a Box action space of shape (n,) (continuous dimensions, then an optional "
+                          f"gripper class); the environment has {space}")
+    if declared is None:
+        return ActionLayout(int(space.shape[0]), gripper=False)
+    if not isinstance(declared, ActionLayout) or declared.action_dims != space.shape[0]:
+        raise ConfigError(f"the environment's action_layout {declared!r} does not fit its action space {space}: give "
+                          f"robotime.distributions.ActionLayout(arm_dims={space.shape[0] - 1}, gripper=True), or "
+                          "no action_layout for an action space of continuous dimensions only")
+    return declared
+
+
+def _unit_actions(env: gym.Env) -> gym.Env:
+    """``env`` with its continuous action dimensions in [-1, 1]: as it is, or rescaled."""
+    layout, space = action_layout(env), env.action_space
+    arm = slice(0, layout.arm_dims)
+    unit = np.all(space.low[arm] == -1.0) and np.all(space.high[arm] == 1.0)
+    if layout.gripper and not unit:
+        raise ConfigError(f"an environment with a gripper keeps its continuous action dimensions in [-1, 1]; this "
+                          f"one's bounds are {space.low[arm]} to {space.high[arm]}: scale them in the environment")
+    if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+        raise ConfigError(f"the environment's action bounds {space.low} to {space.high} are not finite; robotime's "
+                          "policies act in a bounded box: give the Box finite low and high")
+    return env if unit else RescaleAction(env, np.float32(-1.0), np.float32(1.0))
+
+
 def check_env(env: gym.Env) -> gym.Env:
     """The environment ready for a run (Box observations wrapped into a Dict, the step's
     info completed), after one reset and one step with the arm still and the gripper open;
     each violation of the contract (module docstring) is one error naming the fix."""
-    env = dict_observations(env)
+    env = _unit_actions(dict_observations(env))
     episode_limit(env)
-    space = env.action_space
-    if not isinstance(space, gym.spaces.Box) or space.shape != (ACTION_DIMS,):
-        raise ConfigError(f"robotime needs a Box action space of shape ({ACTION_DIMS},) (arm x, y, z, yaw in "
-                          f"[-1, 1] and a gripper class 0/1); the environment has {space}")
     obs, _ = env.reset(seed=0)
     expected = set(env.observation_space.spaces)
     if not isinstance(obs, dict) or set(obs) != expected:
         got = sorted(obs) if isinstance(obs, dict) else type(obs).__name__
         raise ConfigError(f"the environment's reset gave observation keys {got}, but its observation space "
                           f"declares {sorted(expected)}: make the two agree")
-    _, reward, _, _, info = env.step(np.zeros(ACTION_DIMS, np.float32))
+    _, reward, _, _, info = env.step(np.zeros(action_layout(env).action_dims, np.float32))
     if not all(k in info for k in INFO_KEYS):
         if np.ndim(reward) != 0 or not np.issubdtype(np.asarray(reward).dtype, np.number):
             raise ConfigError(f"the environment's step gave the reward {reward!r}; robotime reads one number per "

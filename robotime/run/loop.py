@@ -49,7 +49,7 @@ from robotime.progress import progress_bar
 from robotime.run.actors import rollout
 from robotime.run.budget import awac_schedule_steps, updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
-from robotime.run.contract import check_env, episode_limit
+from robotime.run.contract import action_layout, check_env, episode_limit
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
@@ -152,6 +152,9 @@ class Run:
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
         self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
         self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
+        if config.student_previous_action == "gripper" and not action_layout(self.env).gripper:
+            raise ConfigError("student_previous_action='gripper' needs a gripper, and the environment's actions have "
+                              "none: use 'all' or 'none'")
         self.normalizer: ObsNormalizer | None = None
         self._check_directory()
 
@@ -180,7 +183,7 @@ class Run:
         schedule_steps = awac_schedule_steps(c.offline_updates) if self.method.schedule else 1_100_000
         cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden, critic_head_sizes=c.critic_head,
                                                   v_min=c.critic_v_min, v_max=c.critic_v_max,
-                                                  num_atoms=c.critic_atoms),
+                                                  num_atoms=c.critic_atoms, action=action_layout(self.env)),
                             critic=CriticConfig(next_action=c.td_next_action),
                             mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_mean=c.mpo_epsilon_mean,
                                           epsilon_gripper=c.mpo_epsilon_gripper, epsilon_std=c.mpo_epsilon_std,

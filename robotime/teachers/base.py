@@ -7,7 +7,7 @@ from typing import Protocol
 import gymnasium as gym
 import numpy as np
 
-from robotime.distributions import ACTION_DIMS, ActionDistribution
+from robotime.distributions import ActionDistribution
 
 
 class Teacher(Protocol):
@@ -24,18 +24,16 @@ def batch_obs(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 def check_teacher(teacher: Teacher, env: gym.Env, obs: dict[str, np.ndarray]) -> None:
     """Fail early, with the fix, when a teacher does not fit an environment."""
-    space = env.action_space
-    if not isinstance(space, gym.spaces.Box) or space.shape != (ACTION_DIMS,):
-        raise ValueError(
-            f"robotime needs a Box action space of shape ({ACTION_DIMS},) (arm x, y, z, yaw in "
-            f"[-1, 1] and a gripper class 0/1); the environment has {space}"
-        )
+    from robotime.run.contract import action_layout
+
     dist = teacher(batch_obs(obs))
     if not isinstance(dist, ActionDistribution):
         raise TypeError(
             f"a teacher must return robotime.distributions.ActionDistribution; {type(teacher).__name__} "
             f"returned {type(dist).__name__}"
         )
+    if dist.layout != action_layout(env):
+        raise ValueError(f"the teacher acts with {dist.layout}; the environment's actions are {action_layout(env)}")
     if dist.mean.shape[0] != 1:
         raise ValueError(f"the teacher returned a batch of {dist.mean.shape[0]} for a batch of 1 observation")
     if not all(np.all(np.isfinite(p)) for p in dist.params().values()):

@@ -32,6 +32,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from robotime.distributions import STACKING
 from robotime.tasks.ministack import rewards
 from robotime.tasks.ministack.scene import (
     CAMERAS, CONTROL_TIMESTEP, FINGER_MAX, OBJECT_NAMES, PHYSICS_TIMESTEP, WORKSPACE_HIGH,
@@ -61,6 +62,8 @@ def _yaw_quat(yaw: float) -> np.ndarray:
 
 class MiniStackEnv(gym.Env):
     """Stack red on blue, with green as a distractor (see module docstring)."""
+
+    action_layout = STACKING  # the arm's x, y, z, yaw in [-1, 1], then the gripper's class
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / CONTROL_TIMESTEP)}
 

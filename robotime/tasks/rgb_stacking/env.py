@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from robotime.distributions import STACKING
 from robotime.tasks.rgb_stacking import rewards
 from robotime.tasks.rgb_stacking.constants import (
     CONTROL_TIMESTEP, EPISODE_STEPS, FRONT_CAMERAS, GRIPPER_CLOSE, GRIPPER_OPEN, MAX_VELOCITY, OBJECT_NAMES,
@@ -113,6 +114,8 @@ def state_vector(obs: dict[str, np.ndarray]) -> np.ndarray:
 
 class RGBStackingEnv(gym.Env):
     """Stack red on blue in the RGB-stacking cell (see module docstring)."""
+
+    action_layout = STACKING  # the arm's x, y, z, yaw in [-1, 1], then the gripper's class
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / CONTROL_TIMESTEP)}
 
