@@ -13,6 +13,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from robotime.config import TrainingDiverged
+from robotime.processes import WorkerDied
 
 
 TEACHER_HELP = ("mastery, generalization, generalist (ministack's learned one), or the path of a policy file "
@@ -426,7 +427,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, TrainingDiverged) as err:  # ConfigError and StoreError are ValueErrors
+    except (ValueError, FileNotFoundError, TrainingDiverged, WorkerDied) as err:  # ConfigError, StoreError: ValueErrors
         print(f"robotime {args.command}: error: {err}", file=sys.stderr)
         return 2
     except OSError as err:

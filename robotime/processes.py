@@ -10,6 +10,10 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Callable
 
 
+class WorkerDied(RuntimeError):
+    """A pool's worker process died (killed, or out of memory) before it finished its task."""
+
+
 def _exit_with_parent(parent: int, initializer: Callable[..., None] | None, initargs: tuple) -> None:
     """Pool initializer: end this worker as soon as the process that started it is gone, so
     that a killed run or study leaves nothing running or writing into its directories (a

@@ -212,6 +212,38 @@ def test_a_run_killed_in_each_phase_in_turn_resumes_to_its_exact_budget_with_its
     assert len(set(seeds)) == 12  # none collected twice
 
 
+def _pool_worker(parent: int) -> int:
+    """The pid of the spawned pool worker among ``parent``'s children (not its resource tracker)."""
+    for child in Path(f"/proc/{parent}/task/{parent}/children").read_text().split():
+        if b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes():
+            return int(child)
+    raise AssertionError(f"process {parent} has no pool worker")
+
+
+def test_a_study_whose_worker_is_killed_says_so_and_resumes_to_the_exact_budget(tmp_path):
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "robotime.cli", "study", "--sweep", "budget", "--values", "12", "--methods", "r-crr",
+           "--seeds", "0", "--task", "ministack", "--triplet", "1", "--offline-fraction", "0.5", "--hidden", "32,32",
+           "--batch-size", "16", "--num-samples", "4", "--eval-episodes", "2", "--eval-episodes-during", "1",
+           "--offline-updates", "2", "--updates-per-step", "0.05", "--out", str(out),
+           "--dataset-cache", str(tmp_path / "datasets")]
+    online = out / "r-crr" / "budget=12" / "s0" / "online"
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 180
+    while len(_files(online)) < 2 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    os.kill(_pool_worker(proc.pid), signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "a study worker died" in stderr and "run the same command again" in stderr
+    kept = _files(online)
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    result = json.loads((out / "r-crr" / "budget=12" / "s0" / "result.json").read_text())
+    assert (result["episodes_used"], result["online_episodes"]) == (12, 6)
+    after = _files(online)
+    assert len(after) == 6 and all(after[n] == data for n, data in kept.items())
+
+
 def _disk_full_on(monkeypatch, target: Callable[[str], bool], after: int) -> None:
     """From the ``after``-th write on to a file that ``target`` picks, the disk fills up
     halfway through the write."""

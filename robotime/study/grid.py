@@ -10,6 +10,7 @@ computed from the stored results alone (``robotime report``), never from memory.
 from __future__ import annotations
 
 import json
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -17,7 +18,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from robotime.config import ConfigError, RunConfig
-from robotime.processes import worker_pool
+from robotime.processes import WorkerDied, worker_pool
 from robotime.study.report import load_result, mean_and_spread
 
 SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "updates_per_step",
@@ -112,7 +113,8 @@ def _train_quietly(config: RunConfig, out: str) -> dict:
 def run_points(points: Sequence[GridPoint], workers: int = 1,
                on_result: Callable[[GridPoint, dict], None] | None = None) -> list[dict]:
     """Run every unfinished point (``workers`` processes), return all results in grid order.
-    Finished points are loaded, not re-run; interrupted ones resume from their directory."""
+    Finished points are loaded, not re-run; interrupted ones resume from their directory. A
+    worker that dies is ``WorkerDied``, naming its point."""
     collect_datasets(p.config for p in points)
     results: dict[int, dict] = {}
     todo = []
@@ -125,7 +127,12 @@ def run_points(points: Sequence[GridPoint], workers: int = 1,
         with worker_pool(workers) as pool:
             futures = {i: pool.submit(_train_quietly, points[i].config, str(points[i].out)) for i in todo}
             for i, fut in futures.items():
-                results[i] = fut.result()
+                try:
+                    results[i] = fut.result()
+                except BrokenProcessPool:
+                    raise WorkerDied(f"a study worker died (killed, or out of memory) while {points[i].out} or a "
+                                     "point beside it ran; run the same command again: finished points are kept, "
+                                     "and interrupted ones resume with every episode they stored") from None
                 if on_result is not None:
                     on_result(points[i], results[i])
     return [results[i] for i in range(len(points))]
