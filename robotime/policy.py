@@ -70,7 +70,9 @@ class Policy:
     # -- acting ----------------------------------------------------------------------
     def _raw_shape(self, field: ObsField) -> tuple[int, ...]:
         """The per-step shape the environment must give for a network input."""
-        return (self.network.action.action_dims,) if field.key == PREVIOUS_ACTION and self.previous_action == "gripper" else field.shape
+        if field.key == PREVIOUS_ACTION and self.previous_action == "gripper":
+            return (self.network.action.action_dims,)
+        return field.shape
 
     def _inputs(self, obs: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], bool]:
         """The network's inputs of raw observations, and whether they were one step (unbatched)."""
