@@ -137,16 +137,13 @@ class Policy:
     def check_action_space(self, env: Any) -> None:
         """Refuse an environment whose actions this policy does not give; from now on act in its
         bounds where they are not [-1, 1] (a run rescaled them: ``robotime.run.contract``)."""
-        from robotime.run.contract import action_layout
+        from robotime.run.contract import action_layout, continuous_bounds
 
         layout = action_layout(env)
         if layout != self.network.action:
             raise PolicyError(f"the environment's actions are {layout}; the policy, trained on {self._trained_on()}, "
                               f"gives {self.network.action}")
-        arm = slice(0, layout.arm_dims)
-        low, high = env.action_space.low[arm], env.action_space.high[arm]
-        unit = np.all(low == -1.0) and np.all(high == 1.0)
-        self._bounds = None if unit else (low.astype(np.float32), high.astype(np.float32))
+        self._bounds = continuous_bounds(env)
 
     def check_observation_space(self, space: Any) -> None:
         """Refuse, naming what differs, an environment whose observations this policy cannot read."""

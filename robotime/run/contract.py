@@ -90,18 +90,24 @@ def action_layout(env: gym.Env) -> ActionLayout:
     return declared
 
 
+def continuous_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray] | None:
+    """The bounds of ``env``'s continuous action dimensions, or None where they are [-1, 1]."""
+    layout, space = action_layout(env), env.action_space
+    low, high = space.low[: layout.arm_dims], space.high[: layout.arm_dims]
+    unit = np.all(low == -1.0) and np.all(high == 1.0)
+    return None if unit else (low.astype(np.float32), high.astype(np.float32))
+
+
 def _unit_actions(env: gym.Env) -> gym.Env:
     """``env`` with its continuous action dimensions in [-1, 1]: as it is, or rescaled."""
-    layout, space = action_layout(env), env.action_space
-    arm = slice(0, layout.arm_dims)
-    unit = np.all(space.low[arm] == -1.0) and np.all(space.high[arm] == 1.0)
-    if layout.gripper and not unit:
+    bounds, space = continuous_bounds(env), env.action_space
+    if bounds is not None and action_layout(env).gripper:
         raise ConfigError(f"an environment with a gripper keeps its continuous action dimensions in [-1, 1]; this "
-                          f"one's bounds are {space.low[arm]} to {space.high[arm]}: scale them in the environment")
+                          f"one's bounds are {bounds[0]} to {bounds[1]}: scale them in the environment")
     if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
         raise ConfigError(f"the environment's action bounds {space.low} to {space.high} are not finite; robotime's "
                           "policies act in a bounded box: give the Box finite low and high")
-    return env if unit else RescaleAction(env, np.float32(-1.0), np.float32(1.0))
+    return env if bounds is None else RescaleAction(env, np.float32(-1.0), np.float32(1.0))
 
 
 def check_env(env: gym.Env) -> gym.Env:
