@@ -37,6 +37,9 @@ from robotime.run.loop import train
 # Per task: robotime's budget of episodes and the critic's support, [r_min, r_max] / (1 - 0.99).
 TASKS: dict[str, dict[str, Any]] = {
     "Pendulum-v1": {"episodes": 100, "v_min": -1650.0, "v_max": 0.0},  # 200 steps, reward in [-16.3, 0]
+    # MuJoCo: 50 steps, reward -(distance to the target) - |action|^2 in [-2.4, 0]; a policy that
+    # reaches the target earns about -0.05 a step, so [-100, 0] holds its returns with room.
+    "Reacher-v5": {"episodes": 200, "v_min": -100.0, "v_max": 0.0},
 }
 EVAL_SEEDS = range(10_000, 10_010)
 

@@ -198,6 +198,9 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
                 group.add_argument(flag, help=f"one of {', '.join(sorted(METHODS))} (default {f.default})")
             elif f.name == "beta":
                 group.add_argument(flag, type=float, help="teacher share of the prior mixture (default: the method's)")
+            elif f.name in ("critic_v_min", "critic_v_max"):
+                group.add_argument(flag, type=float, help="an end of the critic's return support (default: derived "
+                                                          "from the task's reward range and the discount)")
             else:
                 group.add_argument(flag, type=type(f.default), help=f"default {f.default}")
 
@@ -241,7 +244,7 @@ def _study(args: argparse.Namespace) -> int:
     if args.sweep not in SWEEPABLE:
         raise ValueError(f"--sweep must be one of {SWEEPABLE}; got {args.sweep!r}")
     default = getattr(RunConfig(), args.sweep)
-    kind = float if default is None else type(default)  # beta's default is None
+    kind = float if default is None else type(default)  # OPTIONAL_NUMBERS default to None
     try:
         values = [kind(v) for v in args.values]
     except ValueError:

@@ -10,6 +10,7 @@ from typing import Any
 
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
+OPTIONAL_NUMBERS = ("beta", "critic_v_min", "critic_v_max")  # None: the method's beta, the derived support
 _KIND_WORDS = {int: "an integer", float: "a number", str: "a string", tuple: "a sequence of layer sizes"}
 
 
@@ -92,8 +93,9 @@ class RunConfig:
     critic_v_min, critic_v_max, critic_atoms  the critic's categorical support: atoms
                       evenly spaced over [v_min, v_max]. Returns outside it are clipped to its
                       ends; the share of TD-target mass clipped is logged (``td_clipped``), with
-                      a warning above 1 %. The default [0, 100] holds every return of a reward
-                      in [0, 1] at a discount of 0.99.
+                      a warning above 1 %. An end left None is derived from the environment's
+                      ``reward_range`` and the discount (``agents.critic.return_support``):
+                      [0, 100] for robotime's tasks, whose rewards lie in [0, 1], at 0.99.
 
     MPO and R-MPO
     mpo_epsilon       KL bound of the E-step (DeepMind's default 0.1)
@@ -143,8 +145,8 @@ class RunConfig:
     critic_lr: float = 3e-4
     td_next_action: str = "sampled"
     critic_head: tuple[int, ...] = (128,)
-    critic_v_min: float = 0.0
-    critic_v_max: float = 100.0
+    critic_v_min: float | None = None
+    critic_v_max: float | None = None
     critic_atoms: int = 48
     # MPO and R-MPO
     mpo_epsilon: float = 0.1
@@ -172,8 +174,8 @@ class RunConfig:
         object.__setattr__(self, "triplet", str(self.triplet))
         for f in dataclasses.fields(self):  # e.g. budget="4" from a hand-written dict: say so, not '<' errors
             value = getattr(self, f.name)
-            kind = float if f.name == "beta" else type(f.default)
-            if value is None and f.name == "beta":
+            kind = float if f.name in OPTIONAL_NUMBERS else type(f.default)
+            if value is None and f.name in OPTIONAL_NUMBERS:
                 continue
             if kind in (int, float):
                 fits = isinstance(value, (int, float)) and not isinstance(value, bool) and (
@@ -216,7 +218,7 @@ class RunConfig:
             raise bad("discount", "must lie in (0, 1)")
         if self.eta <= 0:
             raise bad("eta", "the temperature must be positive")
-        if not self.critic_v_max > self.critic_v_min:
+        if None not in (self.critic_v_min, self.critic_v_max) and not self.critic_v_max > self.critic_v_min:
             raise bad("critic_v_max", f"the critic's support must be an interval: above critic_v_min={self.critic_v_min}")
         if self.critic_atoms < 2:
             raise bad("critic_atoms", "the critic's support needs at least 2 atoms")

@@ -48,6 +48,8 @@ class Reach(gym.Env):
     ``target``; actions move the point, in [-0.5, 0.5] per dimension (so robotime rescales
     them), then, with ``gripper``, a gripper class the task ignores."""
 
+    reward_range = (0.0, 1.0)  # the critic's support: [0, 100] at a discount of 0.99
+
     def __init__(self, dims: int, gripper: bool = False):
         self.dims, self.gripper = dims, gripper
         box = gym.spaces.Box(-1.0, 1.0, (dims,), np.float32)

@@ -66,6 +66,12 @@ def _check(env: gym.Env) -> None:
     check_env(env)
 
 
+def _support(env: gym.Env) -> None:
+    from robotime.run.contract import critic_support
+
+    critic_support(RunConfig(), env)
+
+
 def _config_file(data: dict) -> str:
     Path("run").mkdir(exist_ok=True)
     Path("run/config.json").write_text(json.dumps(data))
@@ -128,6 +134,7 @@ CASES: dict[str, Callable[[], str]] = {
     "env-observation-space": lambda: _error(lambda: _check(_env(observation_space=gym.spaces.Discrete(3)))),
     "env-reward": lambda: _error(lambda: _check(_env(info={}, step=lambda self, a: (
         self.observation_space.sample(), [0.0, 1.0], False, False, {})))),
+    "env-reward-range": lambda: _error(lambda: _support(_env())),
     "api-load-policy-missing": lambda: _load_policy("nowhere"),
     "api-load-policy-garbage": lambda: (Path("bad.policy").write_bytes(b"garbage"), _load_policy("bad.policy"))[1],
     "file-store-missing": lambda: _store("nowhere"),

@@ -440,6 +440,7 @@ def test_an_environment_with_only_a_reward_and_is_success_gets_the_rest_from_the
 
         observation_space = gym.spaces.Box(-1, 1, (3,), np.float32)
         action_space = gym.spaces.Box(-1, 1, (4,), np.float32)
+        reward_range = (0.0, 1.0)
 
         def reset(self, *, seed=None, options=None):
             self.t = 0
@@ -467,4 +468,42 @@ def test_a_critic_support_too_narrow_for_the_returns_is_logged_and_warned_about(
     clipped = [e["td_clipped"] for e in events if e["kind"] == "train"]
     assert clipped and clipped[-1] > 0.01
     with pytest.raises(ConfigError, match="critic_v_max"):
-        tiny(tmp_path, critic_v_max=-1.0)
+        tiny(tmp_path, critic_v_min=0.0, critic_v_max=-1.0)
+    with pytest.raises(ConfigError, match=r"support \[0, -1\] .* is not an interval"):  # v_min derived: 0
+        train(tiny(tmp_path, critic_v_max=-1.0), tmp_path / "other", show_progress=False)
+
+
+def test_the_critic_support_is_derived_from_the_reward_range_and_the_discount():
+    from robotime.agents.critic import return_support
+
+    assert return_support(0.0, 1.0, 0.99) == pytest.approx((0.0, 100.0))  # robotime's tasks
+    assert return_support(-2.0, 0.5, 0.9) == pytest.approx((-20.0, 5.0))
+    assert return_support(0.5, 1.0, 0.5) == pytest.approx((0.0, 2.0))  # an episode may end after one reward
+
+
+def test_a_run_stores_the_support_it_derived_and_a_user_env_without_a_reward_range_is_told_what_to_give(tmp_path):
+    import gymnasium as gym
+    from gymnasium.wrappers import TimeLimit
+
+    class Costs(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+        reward_range = (-1.0, 0.0)
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(2, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(2, np.float32), -float(np.abs(action).sum()) / 2, False, False, {}
+
+    still = _Still(ActionLayout(2, gripper=False))
+    config = tiny(tmp_path, method="bc", budget=1, offline_fraction=1.0, offline_updates=1, discount=0.95)
+    train(config, tmp_path / "run", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False)
+    stored = RunConfig.load(tmp_path / "run" / "config.json")
+    assert (stored.critic_v_min, stored.critic_v_max) == pytest.approx((-20.0, 0.0))
+    Costs.reward_range = None  # as Gymnasium's own environments: no reward_range
+    with pytest.raises(ConfigError, match="declares no reward_range.*'reward_range = \\(r_min, r_max\\)'.*critic_v_min"):
+        train(config, tmp_path / "other", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False)
+    given = dataclasses.replace(config, critic_v_min=-5.0, critic_v_max=1.0)
+    train(given, tmp_path / "given", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False)
+    assert RunConfig.load(tmp_path / "given" / "config.json").critic_v_min == -5.0

@@ -69,6 +69,13 @@ class CriticConfig:
             raise ValueError(f"period must be >= 1; got {self.period}")
 
 
+def return_support(reward_min: float, reward_max: float, discount: float) -> tuple[float, float]:
+    """The smallest [v_min, v_max] holding every discounted return sum_{i<m} gamma^i r_i of
+    rewards r_i in [reward_min, reward_max], for any episode length m (an episode may end at
+    any step): [min(reward_min, 0), max(reward_max, 0)] / (1 - gamma)."""
+    return min(reward_min, 0.0) / (1.0 - discount), max(reward_max, 0.0) / (1.0 - discount)
+
+
 def mixture_probs(logits: Array) -> Array:
     """Probabilities of the equal-weight mixture of categoricals: ``(..., M, A) -> (..., A)``."""
     return jnp.mean(jax.nn.softmax(logits, axis=-1), axis=-2)

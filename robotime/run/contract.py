@@ -13,15 +13,21 @@ one step before anything is collected, so that no robot time goes into a run tha
   (what the critic learns from; else the step's reward), ``shaped_reward`` (what MPO learns
   from; else the sparse one) and ``success`` (the task is solved at this step; else
   Gymnasium-Robotics' ``is_success``, else a positive sparse reward).
+- The critic's support is derived from a ``reward_range = (r_min, r_max)`` attribute (of the
+  environment or of a wrapper around it), the bounds of those rewards per step (robotime's tasks: (0, 1)), unless the run sets
+  ``critic_v_min`` and ``critic_v_max``.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import RescaleAction, TimeLimit, TransformObservation
 
-from robotime.config import ConfigError
+from robotime.agents.critic import return_support
+from robotime.config import ConfigError, RunConfig
 from robotime.distributions import ActionLayout
 
 STATE_KEY = "state"  # the key a Box observation is given
@@ -88,6 +94,34 @@ def action_layout(env: gym.Env) -> ActionLayout:
                           f"robotime.distributions.ActionLayout(arm_dims={space.shape[0] - 1}, gripper=True), or "
                           "no action_layout for an action space of continuous dimensions only")
     return declared
+
+
+def critic_support(config: RunConfig, env: gym.Env) -> RunConfig:
+    """``config`` with the critic's support complete: the ends it leaves None derived from
+    ``env``'s ``reward_range`` and the discount (``agents.critic.return_support``)."""
+    if None not in (config.critic_v_min, config.critic_v_max):
+        return config
+    try:
+        declared = env.get_wrapper_attr("reward_range")  # a wrapper's, else the environment's own
+    except AttributeError:
+        declared = None
+    try:
+        low, high = (float(r) for r in declared)
+        valid = bool(np.isfinite([low, high]).all() and low <= high)
+    except (TypeError, ValueError):
+        valid = False
+    if not valid:
+        got = "declares no reward_range" if declared is None else f"has reward_range {declared!r}"
+        raise ConfigError(f"the critic's support cannot be derived: the environment {got}. Give it "
+                          "'reward_range = (r_min, r_max)', finite bounds of its reward per step, or set "
+                          "RunConfig.critic_v_min and critic_v_max (the bounds of its discounted returns)")
+    v_min, v_max = return_support(low, high, config.discount)
+    v_min = v_min if config.critic_v_min is None else config.critic_v_min
+    v_max = v_max if config.critic_v_max is None else config.critic_v_max
+    if not v_max > v_min:
+        raise ConfigError(f"the critic's support [{v_min:g}, {v_max:g}] (given ends, and ends derived from "
+                          f"reward_range {declared!r}) is not an interval: set both critic_v_min and critic_v_max")
+    return dataclasses.replace(config, critic_v_min=float(v_min), critic_v_max=float(v_max))
 
 
 def continuous_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray] | None:

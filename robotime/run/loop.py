@@ -49,7 +49,7 @@ from robotime.progress import progress_bar
 from robotime.run.actors import rollout
 from robotime.run.budget import awac_schedule_steps, updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
-from robotime.run.contract import action_layout, check_env, episode_limit
+from robotime.run.contract import action_layout, check_env, critic_support, episode_limit
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
@@ -150,6 +150,7 @@ class Run:
             config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size, reward="sparse")
         self.eval_env = check_env(eval_env) if eval_env is not None else (self.env if self.custom_env else make_env(
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
+        self.config = config = critic_support(config, self.env)  # stored complete: a resume compares numbers
         self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
         self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
         if config.student_previous_action == "gripper" and not action_layout(self.env).gripper:
@@ -378,14 +379,17 @@ class Run:
         return c.offline_updates if self.method.trains_offline_updates else c.warmup_updates
 
     def _final_evaluation(self, s: _Session) -> dict[str, Any]:
-        """The student's mode, sampled and switch-gripper policies and the teacher's, on the
-        same evaluation episodes; result.json."""
+        """The student's mode, sampled and (with a gripper) switch-gripper policies and the
+        teacher's, on the same evaluation episodes; result.json."""
         c, m = self.config, self.method
         final = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval")
         s.recorder.eval(s.progress.gradient_steps, s.used, len(s.online_eps), final)
         sampled = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, sampled actions", acting="sampled")
-        switch = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, switch gripper", acting="switch")
-        teacher, teacher_switch = self._teacher_success(), self._teacher_success("switch")
+        teacher = self._teacher_success()
+        switch = {}  # the switch rule is the mode where there is no gripper
+        if action_layout(self.env).gripper:
+            switch = switch_fields(self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, switch gripper",
+                                                  acting="switch"), self._teacher_success("switch"))
         online_eps = s.online_eps
         result = {
             "method": m.name, **self._what_ran(),
@@ -394,7 +398,7 @@ class Run:
             "final_any_step_success": final.any_step_success, "eval_episodes": final.episodes,
             "final_sampled_success": sampled.success, "final_sampled_ci95": list(sampled.ci95),
             "teacher_success": teacher.success, "teacher_ci95": list(teacher.ci95),
-            **switch_fields(switch, teacher_switch),
+            **switch,
             "episodes_used": s.used, "offline_episodes": len(s.offline_eps), "online_episodes": len(online_eps),
             "online_student_success": float(np.mean([episode_success(e) for e in online_eps])) if online_eps else None,
             "gradient_steps": s.progress.gradient_steps, "updates_per_step": c.updates_per_step,
@@ -407,13 +411,14 @@ class Run:
 
     def _what_ran(self) -> dict[str, Any]:
         """The task, triplet and teacher a result records: the config's, or for a user's own
-        environment its registered id (else its class) and for a user's own teacher its class."""
+        environment its registered id (else its class) and for a user's own teacher its name
+        (a function's) or class."""
         c = self.config
         task = c.task
         if self.custom_env:
             spec = self.env.unwrapped.spec
             task = spec.id if spec is not None else type(self.env.unwrapped).__name__
-        teacher = type(self.teacher).__name__ if self.custom_teacher else c.teacher
+        teacher = getattr(self.teacher, "__name__", type(self.teacher).__name__) if self.custom_teacher else c.teacher
         return {"task": task, "triplet": None if self.custom_env else c.triplet, "teacher": teacher}
 
     # -- within the phases -----------------------------------------------------------
@@ -543,6 +548,8 @@ def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None,
     if "final_switch_success" in result:
         return result
     run, learner, state = load_trained(out, teacher, env)
+    if not action_layout(run.env).gripper:
+        raise ConfigError(f"{out}'s actions have no gripper, so its switch-gripper policy is its mode: final_success")
     run.show_progress = True
     switch = run._evaluate(learner, state, run.config.eval_episodes, "switch gripper", acting="switch")
     result.update(switch_fields(switch, run._teacher_success("switch")))

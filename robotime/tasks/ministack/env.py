@@ -64,6 +64,7 @@ class MiniStackEnv(gym.Env):
     """Stack red on blue, with green as a distractor (see module docstring)."""
 
     action_layout = STACKING  # the arm's x, y, z, yaw in [-1, 1], then the gripper's class
+    reward_range = (0.0, 1.0)  # sparse and shaped rewards alike (the critic's support: robotime.run.contract)
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / CONTROL_TIMESTEP)}
 

@@ -116,6 +116,7 @@ class RGBStackingEnv(gym.Env):
     """Stack red on blue in the RGB-stacking cell (see module docstring)."""
 
     action_layout = STACKING  # the arm's x, y, z, yaw in [-1, 1], then the gripper's class
+    reward_range = (0.0, 1.0)  # sparse and shaped rewards alike (the critic's support: robotime.run.contract)
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / CONTROL_TIMESTEP)}
 
