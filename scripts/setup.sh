@@ -20,5 +20,5 @@ fi
 
 python3.11 -m venv .venv 2>/dev/null || python3 -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e ".[test]"
+.venv/bin/python -m pip install -q -e ".[test,examples]"
 echo "setup: robotime installed in .venv" >&2
