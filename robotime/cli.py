@@ -257,7 +257,8 @@ def _study(args: argparse.Namespace) -> int:
               f"seed {r['seed']}: success {100 * r['final_success']:.1f} % (teacher {100 * r['teacher_success']:.1f} %), "
               f"{r['wall_seconds']:.0f} s", flush=True)
 
-    run_points(points, workers=args.workers, on_result=show)
+    engine = "ray" if args.ray or args.ray_address else "processes"
+    run_points(points, workers=args.workers, on_result=show, engine=engine, ray_address=args.ray_address)
     print(write_report(args.out))
     print(f"wrote {Path(args.out) / 'table.txt'} and {Path(args.out) / f'success_vs_{args.sweep}.png'}")
     return 0
@@ -340,7 +341,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--values", nargs="+", required=True, help="the swept values")
     p.add_argument("--methods", nargs="+", required=True)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--workers", type=int, default=1, help="runs in parallel (processes)")
+    p.add_argument("--workers", type=int, default=1, help="runs in parallel (processes, or a local Ray's CPUs)")
+    p.add_argument("--ray", action="store_true", help="run the points as Ray tasks on a local Ray that robotime "
+                                                      "starts (the same directories and results)")
+    p.add_argument("--ray-address", help="run the points as Ray tasks on the Ray cluster at this address (e.g. "
+                                         "ray://head:10001 or auto); --out must be on a filesystem every node shares")
     p.add_argument("--out", required=True, help="study directory")
     _add_run_config_args(p, skip=("method", "seed"))
     p.set_defaults(func=_study)

@@ -26,6 +26,7 @@ SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "et
              "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std", "warmup_updates",
              "offline_updates", "student_previous_action", "td_next_action")
 STUDY_FILE = "study.json"
+ENGINES = ("processes", "ray")  # what runs a study's points: a local process pool, or Ray tasks
 # A method's share of teacher episodes when a study leaves --offline-fraction unset: all
 # of the budget for the offline methods, none for the online ones, half for the mixed
 # ones (the paper's figure 3).
@@ -111,10 +112,15 @@ def _train_quietly(config: RunConfig, out: str) -> dict:
 
 
 def run_points(points: Sequence[GridPoint], workers: int = 1,
-               on_result: Callable[[GridPoint, dict], None] | None = None) -> list[dict]:
-    """Run every unfinished point (``workers`` processes), return all results in grid order.
-    Finished points are loaded, not re-run; interrupted ones resume from their directory. A
-    worker that dies is ``WorkerDied``, naming its point."""
+               on_result: Callable[[GridPoint, dict], None] | None = None, engine: str = "processes",
+               ray_address: str | None = None) -> list[dict]:
+    """Run every unfinished point, return all results in grid order: in ``workers``
+    processes, or with ``engine="ray"`` as Ray tasks (``study.ray_points``: a local Ray of
+    ``workers`` CPUs, or the cluster at ``ray_address``). Finished points are loaded, not
+    re-run; interrupted ones resume from their directory. A worker that dies is
+    ``WorkerDied``, naming its point."""
+    if engine not in ENGINES:
+        raise ConfigError(f"unknown study engine {engine!r}; choose one of {ENGINES}")
     collect_datasets(p.config for p in points)
     results: dict[int, dict] = {}
     todo = []
@@ -123,7 +129,11 @@ def run_points(points: Sequence[GridPoint], workers: int = 1,
             results[i] = load_result(p.out)
         else:
             todo.append(i)
-    if todo:
+    if todo and engine == "ray":
+        from robotime.study.ray_points import run_on_ray
+
+        results.update(run_on_ray(points, todo, workers, ray_address, on_result))
+    elif todo:
         with worker_pool(workers) as pool:
             futures = {i: pool.submit(_train_quietly, points[i].config, str(points[i].out)) for i in todo}
             for i, fut in futures.items():
