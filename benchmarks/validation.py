@@ -112,6 +112,92 @@ def d3rlpy_sac(task: str, seed: int, env_steps: int) -> dict[str, Any]:
             "final_return": evaluation_return(lambda obs: sac.predict(obs[None].astype(np.float32))[0], task)}
 
 
+# Offline RL on data whose answer is known: the good episodes are robotime MPO's seed-0 Pendulum
+# policy (the online comparison's run) acting by sampling; the bad ones are uniformly random.
+OFFLINE = {"task": "Pendulum-v1", "good": 25, "random": 100, "updates": 10_000}
+# Kickstarting: DAgger from examples/gymnasium_reacher.py's Jacobian-transpose teacher, all
+# student episodes, one gradient step per environment step.
+KICKSTART = {"task": "Reacher-v5", "budget": 100, "updates_per_step": 1.0}
+
+
+def mixed_quality_store(out: Path, good_policy: Any, seed: int) -> tuple[Path, Any]:
+    """A run directory whose teacher store holds OFFLINE's good and random Pendulum episodes
+    (robotime reads a run's teacher episodes from ``<run>/offline`` when it was given its own
+    environment), and the environment it was collected in."""
+    from robotime.run.actors import rollout, teacher_actor
+    from robotime.run.collect import dataset_spec
+    from robotime.run.contract import check_env
+
+    env, base = check_env(gym.make(OFFLINE["task"])), RunConfig()
+    spec = dataset_spec(base.task, base.triplet, base.teacher, seed, env, "custom")  # what the run expects
+    store = EpisodeStore(out / "offline", spec)
+    meta = {"task": spec["task"], "triplet": spec["triplet"], "teacher": spec["teacher"], "policy": "teacher"}
+    rng, layout = np.random.default_rng(0), ActionLayout(int(env.action_space.shape[0]), gripper=False)
+
+    def uniform(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:
+        return (rng.uniform(-1, 1, layout.arm_dims).astype(np.float32),
+                ActionDistribution(np.zeros((1, layout.arm_dims), np.float32), np.ones((1, layout.arm_dims), np.float32),
+                                   np.zeros((1, 0), np.float32)))
+
+    actors = [teacher_actor(good_policy, rng)] * OFFLINE["good"] + [uniform] * OFFLINE["random"]
+    for slot in range(len(store), len(actors)):
+        store.begin_episode(meta)
+        store.append(rollout(env, actors[slot], good_policy, seed=slot), {**meta, "seed": slot}, slot=slot)
+    return out, env
+
+
+def robotime_offline(method: str, seed: int, out: Path, good_policy: Any) -> dict[str, Any]:
+    run_dir, env = mixed_quality_store(out, good_policy, seed)
+    config = RunConfig(method=method, budget=OFFLINE["good"] + OFFLINE["random"], offline_fraction=1.0,
+                       offline_updates=OFFLINE["updates"], batch_size=256, hidden=(256, 256),
+                       critic_v_min=TASKS[OFFLINE["task"]]["v_min"], critic_v_max=TASKS[OFFLINE["task"]]["v_max"],
+                       eval_episodes=10, seed=seed)
+    result = train(config, run_dir, env=env, teacher=good_policy)
+    policy = load_policy(run_dir, env=gym.make(OFFLINE["task"]))
+    return {"library": "robotime", "method": method, "updates": OFFLINE["updates"],
+            "wall_seconds": result["wall_seconds"], "final_return": evaluation_return(policy.act, OFFLINE["task"])}
+
+
+def d3rlpy_offline(seed: int, store_dir: Path) -> dict[str, Any]:
+    """d3rlpy's CRR (its defaults but the networks and batch) on the episodes of ``store_dir``."""
+    d3rlpy, why = import_d3rlpy()
+    if d3rlpy is None:
+        raise SystemExit(why)
+    import time
+
+    d3rlpy.seed(seed)
+    episodes = [d3rlpy.dataset.Episode(observations=e["obs"]["state"][:-1], actions=e["actions"],
+                                       rewards=e["rewards"][:, None], terminated=bool(e["discounts"][-1] == 0.0))
+                for e, _ in EpisodeStore(store_dir).load_all()]
+    dataset = d3rlpy.dataset.create_infinite_replay_buffer(episodes=episodes)
+    encoder = d3rlpy.models.VectorEncoderFactory([256, 256])
+    crr = d3rlpy.algos.CRRConfig(batch_size=256, gamma=0.99, actor_encoder_factory=encoder,
+                                 critic_encoder_factory=encoder).create(device=False)
+    start = time.time()
+    crr.fit(dataset, n_steps=OFFLINE["updates"], n_steps_per_epoch=1000, show_progress=False,
+            logger_adapter=d3rlpy.logging.NoopAdapterFactory())
+    low, high = gym.make(OFFLINE["task"]).action_space.low, gym.make(OFFLINE["task"]).action_space.high
+    act = lambda obs: low + (crr.predict(obs[None].astype(np.float32))[0] + 1.0) * (high - low) / 2  # noqa: E731
+    return {"library": f"d3rlpy {D3RLPY_VERSION}", "method": "crr", "updates": OFFLINE["updates"],
+            "wall_seconds": time.time() - start, "final_return": evaluation_return(act, OFFLINE["task"])}
+
+
+def kickstart(seed: int, out: Path) -> dict[str, Any]:
+    """DAgger from the Reacher example's teacher: the student's and the teacher's success."""
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "examples" / "gymnasium_reacher.py"
+    module_spec = importlib.util.spec_from_file_location("gymnasium_reacher", path)
+    example = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(example)
+    result = example.run(out, method="dagger", budget=KICKSTART["budget"], offline_fraction=0.0,
+                         updates_per_step=KICKSTART["updates_per_step"], batch_size=256, seed=seed,
+                         eval_every=KICKSTART["budget"])
+    return {"library": "robotime", "method": "dagger", "wall_seconds": result["wall_seconds"],
+            **{k: result[k] for k in ("final_success", "success_ci95", "teacher_success", "teacher_ci95",
+                                      "eval_episodes")}}
+
+
 def run_or_load(path: Path, make: Callable[[], dict[str, Any]]) -> dict[str, Any]:
     if path.exists():
         return json.loads(path.read_text())
@@ -139,33 +225,99 @@ def plot(task: str, runs: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", choices=sorted(TASKS), default="Pendulum-v1")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--episodes", type=int, help="robotime's budget (default: the task's in TASKS)")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/validation"))
-    args = parser.parse_args()
-    episodes = args.episodes or TASKS[args.task]["episodes"]
-    task_dir = args.out / args.task
+def write_summary(out: Path, key: str, entry: dict[str, Any]) -> None:
+    path = out / "summary.json"
+    summary = json.loads(path.read_text()) if path.exists() else {}
+    summary[key] = entry
+    path.write_text(json.dumps(summary, indent=1) + "\n")
+
+
+def online(task: str, seeds: list[int], episodes: int, out: Path) -> None:
+    """robotime's MPO against d3rlpy's SAC, the same environment steps."""
+    task_dir = out / task
     task_dir.mkdir(parents=True, exist_ok=True)
     runs = []
-    for seed in args.seeds:
-        ours = run_or_load(task_dir / f"robotime-s{seed}.json", lambda: robotime_mpo(args.task, seed, episodes,
+    for seed in seeds:
+        ours = run_or_load(task_dir / f"robotime-s{seed}.json", lambda: robotime_mpo(task, seed, episodes,
                                                                                       task_dir / f"s{seed}"))
-        peer = run_or_load(task_dir / f"d3rlpy-s{seed}.json", lambda: d3rlpy_sac(args.task, seed, ours["env_steps"]))
+        peer = run_or_load(task_dir / f"d3rlpy-s{seed}.json", lambda: d3rlpy_sac(task, seed, ours["env_steps"]))
         runs += [{**ours, "seed": seed}, {**peer, "seed": seed}]
-        print(f"{args.task} seed {seed}: robotime MPO {ours['final_return']:.1f}, d3rlpy SAC {peer['final_return']:.1f} "
+        print(f"{task} seed {seed}: robotime MPO {ours['final_return']:.1f}, d3rlpy SAC {peer['final_return']:.1f} "
               f"after {ours['env_steps']} environment steps")
-    plot(args.task, runs, args.out / f"{args.task}.png")
-    summary_path = args.out / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    plot(task, runs, out / f"{task}.png")
     finals = {lib: [r["final_return"] for r in runs if r["library"].startswith(lib)] for lib in ("robotime", "d3rlpy")}
-    summary[args.task] = {"task": args.task, "setting": f"online RL, {ours['env_steps']} environment steps, "
-                          "deterministic return over 10 episodes", "robotime": float(np.mean(finals["robotime"])),
-                          "peer": float(np.mean(finals["d3rlpy"])), "peer_name": f"d3rlpy {D3RLPY_VERSION} SAC",
-                          "seeds": args.seeds, "robotime_per_seed": finals["robotime"], "peer_per_seed": finals["d3rlpy"]}
-    summary_path.write_text(json.dumps(summary, indent=1) + "\n")
+    write_summary(out, task, {"task": task, "setting": f"online RL, {ours['env_steps']} environment steps, "
+                              "deterministic return over 10 episodes", "robotime": float(np.mean(finals["robotime"])),
+                              "peer": float(np.mean(finals["d3rlpy"])), "peer_name": f"d3rlpy {D3RLPY_VERSION} SAC",
+                              "seeds": seeds, "robotime_per_seed": finals["robotime"],
+                              "peer_per_seed": finals["d3rlpy"]})
+
+
+def offline(seeds: list[int], out: Path) -> None:
+    """robotime's CRR against its BC and d3rlpy's CRR on one mixed-quality dataset."""
+    task = OFFLINE["task"]
+    task_dir = out / f"offline-{task}"
+    task_dir.mkdir(parents=True, exist_ok=True)
+    good_run = out / task / "s0" / "run"
+    if not (good_run / "result.json").exists():
+        robotime_mpo(task, 0, TASKS[task]["episodes"], out / task / "s0")
+    good = load_policy(good_run)
+    finals: dict[str, list[float]] = {"crr": [], "bc": [], "d3rlpy": []}
+    for seed in seeds:
+        for method in ("crr", "bc"):
+            run = run_or_load(task_dir / f"robotime-{method}-s{seed}.json",
+                              lambda: robotime_offline(method, seed, task_dir / f"{method}-s{seed}", good))
+            finals[method].append(run["final_return"])
+        peer = run_or_load(task_dir / f"d3rlpy-crr-s{seed}.json",
+                           lambda: d3rlpy_offline(seed, task_dir / f"crr-s{seed}" / "offline"))
+        finals["d3rlpy"].append(peer["final_return"])
+        print(f"offline {task} seed {seed}: robotime CRR {finals['crr'][-1]:.1f}, BC {finals['bc'][-1]:.1f}, "
+              f"d3rlpy CRR {finals['d3rlpy'][-1]:.1f}")
+    setting = (f"offline RL, {OFFLINE['good']} episodes of a good policy and {OFFLINE['random']} random ones, "
+               f"{OFFLINE['updates']} updates, deterministic return over 10 episodes")
+    write_summary(out, f"offline {task}: CRR against d3rlpy's CRR",
+                  {"task": task, "setting": setting, "robotime": float(np.mean(finals["crr"])),
+                   "peer": float(np.mean(finals["d3rlpy"])), "peer_name": f"d3rlpy {D3RLPY_VERSION} CRR",
+                   "seeds": seeds, "robotime_per_seed": finals["crr"], "peer_per_seed": finals["d3rlpy"]})
+    write_summary(out, f"offline {task}: CRR against BC",
+                  {"task": task, "setting": setting, "robotime": float(np.mean(finals["crr"])),
+                   "peer": float(np.mean(finals["bc"])), "peer_name": "robotime BC", "seeds": seeds,
+                   "robotime_per_seed": finals["crr"], "peer_per_seed": finals["bc"]})
+
+
+def kickstarting(seeds: list[int], out: Path) -> None:
+    """robotime's DAgger against the teacher it learns from, on a task robotime does not ship."""
+    task = KICKSTART["task"]
+    task_dir = out / f"kickstart-{task}"
+    task_dir.mkdir(parents=True, exist_ok=True)
+    runs = [run_or_load(task_dir / f"robotime-dagger-s{seed}.json", lambda: kickstart(seed, task_dir / f"s{seed}"))
+            for seed in seeds]
+    for seed, run in zip(seeds, runs):
+        print(f"kickstart {task} seed {seed}: DAgger {100 * run['final_success']:.0f} %, "
+              f"teacher {100 * run['teacher_success']:.0f} % on the same {run['eval_episodes']} episodes")
+    write_summary(out, f"kickstart {task}: DAgger against its teacher",
+                  {"task": task, "setting": f"DAgger from a Jacobian-transpose teacher, {KICKSTART['budget']} student "
+                   f"episodes, success over {runs[0]['eval_episodes']} episodes",
+                   "robotime": float(np.mean([r["final_success"] for r in runs])),
+                   "peer": float(np.mean([r["teacher_success"] for r in runs])), "peer_name": "the teacher",
+                   "seeds": seeds, "robotime_per_seed": [r["final_success"] for r in runs],
+                   "peer_per_seed": [r["teacher_success"] for r in runs]})
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--comparison", choices=("online", "offline", "kickstart"), default="online")
+    parser.add_argument("--task", choices=sorted(TASKS), default="Pendulum-v1", help="the online comparison's task")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--episodes", type=int, help="robotime's online budget (default: the task's in TASKS)")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/validation"))
+    args = parser.parse_args()
+    if args.comparison == "online":
+        online(args.task, args.seeds, args.episodes or TASKS[args.task]["episodes"], args.out)
+    elif args.comparison == "offline":
+        offline(args.seeds, args.out)
+    else:
+        kickstarting(args.seeds, args.out)
 
 
 if __name__ == "__main__":
