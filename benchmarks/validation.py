@@ -1,17 +1,27 @@
-"""robotime checked against a peer on a problem whose answer is known: its MPO against d3rlpy 2.8.1's SAC.
+"""robotime checked against peers on problems whose answer is known (``--comparison``).
 
-For each seed, robotime's MPO (student data only; the teacher it is given acts still and is
-only evaluated) learns a Gymnasium task for a budget of episodes, one gradient step per
-environment step; d3rlpy's SAC learns the same task for the same number of environment steps,
-with the same 256 x 256 networks, batch size (256), discount (0.99) and update rate. Each
-deterministic policy is then evaluated on the same 10 episodes (reset seeds 10000-10009).
-Per run, ``<out>/<task>/<library>-s<seed>.json`` holds the return of every training episode
-against the environment steps before it and the final evaluation; ``<out>/<task>.png`` plots
-the training returns; ``<out>/summary.json`` has one entry per task with both final returns.
-A finished run is read back, not trained again. Needs the ``bench`` extra (see
-benchmarks/d3rlpy_baseline.py).
+- ``online``: robotime's MPO (student data only; the teacher it is given acts still and is
+  only evaluated) learns a Gymnasium task for a budget of episodes, one gradient step per
+  environment step; d3rlpy's SAC learns it for the same environment steps, with the same
+  256 x 256 networks, batch size (256), discount (0.99) and update rate.
+- ``offline``: on one mixed-quality Pendulum dataset (OFFLINE: episodes of a good policy,
+  robotime MPO's seed-0 online run, among many uniformly random ones), robotime's CRR against
+  its BC and against d3rlpy's CRR, the same networks, batch and number of updates.
+- ``kickstart``: DAgger from the Jacobian-transpose teacher of examples/gymnasium_reacher.py,
+  on Reacher-v5 (a task robotime does not ship); the student's success against the teacher's
+  on the same evaluation episodes.
+
+Every return is a deterministic policy's mean over the same 10 episodes (reset seeds
+10000-10009). Per run, ``<out>/<comparison dir>/<library>[-method]-s<seed>.json`` holds the
+figures (online runs: with the return of every training episode against the environment
+steps before it, plotted in ``<out>/<task>.png``); ``<out>/summary.json`` has one entry per
+comparison: task, setting, robotime's figure, the peer's, the seeds. A finished run is read
+back, not trained again. Needs the ``bench`` extra (see benchmarks/d3rlpy_baseline.py).
 
     python benchmarks/validation.py --task Pendulum-v1 --seeds 0 1 2
+    python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2
+    python benchmarks/validation.py --comparison offline --seeds 0 1 2
+    python benchmarks/validation.py --comparison kickstart --seeds 0 1 2
 """
 
 from __future__ import annotations
