@@ -505,5 +505,7 @@ def test_a_run_stores_the_support_it_derived_and_a_user_env_without_a_reward_ran
     with pytest.raises(ConfigError, match="declares no reward_range.*'reward_range = \\(r_min, r_max\\)'.*critic_v_min"):
         train(config, tmp_path / "other", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False)
     given = dataclasses.replace(config, critic_v_min=-5.0, critic_v_max=1.0)
-    train(given, tmp_path / "given", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False)
+    result = train(given, tmp_path / "given", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False,
+                   task_name="my-arm")
     assert RunConfig.load(tmp_path / "given" / "config.json").critic_v_min == -5.0
+    assert (result["task"], result["teacher"]) == ("my-arm", "_Still")  # the name the user gave

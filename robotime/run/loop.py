@@ -139,8 +139,9 @@ class Run:
 
     def __init__(self, config: RunConfig, out: str | Path, env: gym.Env | None = None,
                  teacher: Teacher | None = None, eval_env: gym.Env | None = None,
-                 show_progress: bool = True):
+                 show_progress: bool = True, task_name: str | None = None):
         self.config, self.out, self.show_progress = config, Path(out), show_progress
+        self.task_name = task_name
         self.method: Method = config.method_row()
         self.custom_env = env is not None
         self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
@@ -411,13 +412,14 @@ class Run:
 
     def _what_ran(self) -> dict[str, Any]:
         """The task, triplet and teacher a result records: the config's, or for a user's own
-        environment its registered id (else its class) and for a user's own teacher its name
+        environment the name the user gave, else its registered id, else its class, and for a
+        user's own teacher its name
         (a function's) or class."""
         c = self.config
         task = c.task
         if self.custom_env:
             spec = self.env.unwrapped.spec
-            task = spec.id if spec is not None else type(self.env.unwrapped).__name__
+            task = self.task_name or (spec.id if spec is not None else type(self.env.unwrapped).__name__)
         teacher = getattr(self.teacher, "__name__", type(self.teacher).__name__) if self.custom_teacher else c.teacher
         return {"task": task, "triplet": None if self.custom_env else c.triplet, "teacher": teacher}
 
@@ -638,11 +640,14 @@ class _Recorder:
 
 
 def train(config: RunConfig, out: str | Path, env: gym.Env | None = None, teacher: Teacher | None = None,
-          eval_env: gym.Env | None = None, show_progress: bool = True) -> dict[str, Any]:
+          eval_env: gym.Env | None = None, show_progress: bool = True, task_name: str | None = None
+          ) -> dict[str, Any]:
     """Run (or resume) one budgeted training run and return its result (see module docstring).
 
-    ``env`` and ``teacher`` replace the task's own: any ``gymnasium.Env`` with dict
-    observations and robotime's action layout, and any callable from batched
-    observations to ``robotime.distributions.ActionDistribution``.
+    ``env`` and ``teacher`` replace the task's own: any ``gymnasium.Env`` that keeps the
+    environment contract (``run/contract.py``), and any callable from batched observations to
+    a ``robotime.distributions.ActionDistribution`` of its action layout. ``task_name`` is what
+    the result records as the task of such an env (default: its registered id, else its class).
     """
-    return Run(config, out, env=env, teacher=teacher, eval_env=eval_env, show_progress=show_progress).run()
+    return Run(config, out, env=env, teacher=teacher, eval_env=eval_env, show_progress=show_progress,
+               task_name=task_name).run()
