@@ -20,6 +20,7 @@ back, not trained again. Needs the ``bench`` extra (see benchmarks/d3rlpy_baseli
 
     python benchmarks/validation.py --task Pendulum-v1 --seeds 0 1 2
     python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2
+    python benchmarks/validation.py --task Reacher-v5 --seeds 0 --set mpo_epsilon_mean=0.01  # a variant
     python benchmarks/validation.py --comparison offline --seeds 0 1 2
     python benchmarks/validation.py --comparison kickstart --seeds 0 1 2
 """
@@ -85,11 +86,13 @@ def training_curve(lengths_and_returns: list[tuple[int, float]]) -> list[list[fl
     return [[int(s), r] for s, (_, r) in zip(steps, lengths_and_returns)]
 
 
-def robotime_mpo(task: str, seed: int, episodes: int, out: Path) -> dict[str, Any]:
+def robotime_mpo(task: str, seed: int, episodes: int, out: Path, **changed: Any) -> dict[str, Any]:
+    """robotime's MPO on ``task``; ``changed``: RunConfig fields set otherwise (``--set``)."""
     spec = TASKS[task]
-    config = RunConfig(method="mpo", budget=episodes, offline_fraction=0.0, updates_per_step=1.0,
-                       batch_size=256, hidden=(256, 256), critic_v_min=spec["v_min"], critic_v_max=spec["v_max"],
-                       eval_episodes=10, eval_episodes_during=1, eval_every=episodes, seed=seed)
+    config = RunConfig(**{"method": "mpo", "budget": episodes, "offline_fraction": 0.0, "updates_per_step": 1.0,
+                          "batch_size": 256, "hidden": (256, 256), "critic_v_min": spec["v_min"],
+                          "critic_v_max": spec["v_max"], "eval_episodes": 10, "eval_episodes_during": 1,
+                          "eval_every": episodes, "seed": seed, **changed})
     layout = ActionLayout(int(gym.make(task).action_space.shape[0]), gripper=False)
     result = train(config, out / "run", env=gym.make(task), teacher=Still(layout))
     episodes = EpisodeStore(out / "run" / "online").load_all()
@@ -242,21 +245,24 @@ def write_summary(out: Path, key: str, entry: dict[str, Any]) -> None:
     path.write_text(json.dumps(summary, indent=1) + "\n")
 
 
-def online(task: str, seeds: list[int], episodes: int, out: Path) -> None:
-    """robotime's MPO against d3rlpy's SAC, the same environment steps."""
-    task_dir = out / task
+def online(task: str, seeds: list[int], episodes: int, out: Path, changed: dict[str, Any]) -> None:
+    """robotime's MPO against d3rlpy's SAC, the same environment steps; with ``changed``
+    RunConfig fields, robotime's runs go under ``<task>,<field>=<value>`` (SAC's are shared)."""
+    name = ",".join([task, *(f"{k}={v:g}" for k, v in sorted(changed.items()))])
+    task_dir = out / name
     task_dir.mkdir(parents=True, exist_ok=True)
+    (out / task).mkdir(exist_ok=True)
     runs = []
     for seed in seeds:
         ours = run_or_load(task_dir / f"robotime-s{seed}.json", lambda: robotime_mpo(task, seed, episodes,
-                                                                                      task_dir / f"s{seed}"))
-        peer = run_or_load(task_dir / f"d3rlpy-s{seed}.json", lambda: d3rlpy_sac(task, seed, ours["env_steps"]))
+                                                                                      task_dir / f"s{seed}", **changed))
+        peer = run_or_load(out / task / f"d3rlpy-s{seed}.json", lambda: d3rlpy_sac(task, seed, ours["env_steps"]))
         runs += [{**ours, "seed": seed}, {**peer, "seed": seed}]
         print(f"{task} seed {seed}: robotime MPO {ours['final_return']:.1f}, d3rlpy SAC {peer['final_return']:.1f} "
               f"after {ours['env_steps']} environment steps")
-    plot(task, runs, out / f"{task}.png")
+    plot(name, runs, out / f"{name}.png")
     finals = {lib: [r["final_return"] for r in runs if r["library"].startswith(lib)] for lib in ("robotime", "d3rlpy")}
-    write_summary(out, task, {"task": task, "setting": f"online RL, {ours['env_steps']} environment steps, "
+    write_summary(out, name, {"task": task, "setting": f"online RL, {ours['env_steps']} environment steps, "
                               "deterministic return over 10 episodes", "robotime": float(np.mean(finals["robotime"])),
                               "peer": float(np.mean(finals["d3rlpy"])), "peer_name": f"d3rlpy {D3RLPY_VERSION} SAC",
                               "seeds": seeds, "robotime_per_seed": finals["robotime"],
@@ -320,10 +326,13 @@ def main() -> None:
     parser.add_argument("--task", choices=sorted(TASKS), default="Pendulum-v1", help="the online comparison's task")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--episodes", type=int, help="robotime's online budget (default: the task's in TASKS)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="FIELD=NUMBER",
+                        help="online: robotime's RunConfig fields set otherwise, e.g. mpo_epsilon_mean=0.01")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/validation"))
     args = parser.parse_args()
+    changed = {k: json.loads(v) for k, v in (item.split("=", 1) for item in args.set)}  # 48 an int, 0.01 a float
     if args.comparison == "online":
-        online(args.task, args.seeds, args.episodes or TASKS[args.task]["episodes"], args.out)
+        online(args.task, args.seeds, args.episodes or TASKS[args.task]["episodes"], args.out, changed)
     elif args.comparison == "offline":
         offline(args.seeds, args.out)
     else:
