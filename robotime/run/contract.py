@@ -14,8 +14,8 @@ one step before anything is collected, so that no robot time goes into a run tha
   from; else the sparse one) and ``success`` (the task is solved at this step; else
   Gymnasium-Robotics' ``is_success``, else a positive sparse reward).
 - The critic's support is derived from a ``reward_range = (r_min, r_max)`` attribute (of the
-  environment or of a wrapper around it), the bounds of those rewards per step (robotime's tasks: (0, 1)), unless the run sets
-  ``critic_v_min`` and ``critic_v_max``.
+  environment or of a wrapper around it), the bounds of those rewards per step (robotime's
+  tasks: (0, 1)), unless the run sets ``critic_v_min`` and ``critic_v_max``.
 """
 
 from __future__ import annotations

@@ -413,8 +413,7 @@ class Run:
     def _what_ran(self) -> dict[str, Any]:
         """The task, triplet and teacher a result records: the config's, or for a user's own
         environment the name the user gave, else its registered id, else its class, and for a
-        user's own teacher its name
-        (a function's) or class."""
+        user's own teacher its name (a function's) or class."""
         c = self.config
         task = c.task
         if self.custom_env:

@@ -12,14 +12,18 @@ with every episode it stored, and an episode cut off mid-way is collected again.
 from __future__ import annotations
 
 import os
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
+from robotime.config import RunConfig
 from robotime.processes import WorkerDied
+
+if TYPE_CHECKING:
+    from robotime.study.grid import GridPoint
 
 RETRIES = 3  # Ray's own default for tasks whose worker died
 
 
-def _train_in(cwd: str, config, out: str) -> dict:
+def _train_in(cwd: str, config: RunConfig, out: str) -> dict:
     """Train one point in the driver's working directory ``cwd``, quietly."""
     from robotime.run.loop import train
 
@@ -27,8 +31,8 @@ def _train_in(cwd: str, config, out: str) -> dict:
     return train(config, out, show_progress=False)
 
 
-def run_on_ray(points: Sequence, todo: Sequence[int], workers: int, address: str | None,
-               on_result: Callable | None = None) -> dict[int, dict]:
+def run_on_ray(points: Sequence["GridPoint"], todo: Sequence[int], workers: int, address: str | None,
+               on_result: Callable[["GridPoint", dict], None] | None = None) -> dict[int, dict]:
     """Results of ``points[i]`` for each i in ``todo``, as Ray tasks: on a local Ray of
     ``workers`` CPUs that this call starts (and stops), or on the cluster at ``address``."""
     import ray
