@@ -25,10 +25,12 @@ def _example(name: str) -> ModuleType:
 
 @pytest.mark.parametrize("name", sorted(TASKS))
 def test_an_example_runs_end_to_end_and_records_its_own_task_and_teacher(name, tmp_path):
-    result = _example(name).run(tmp_path / "run", budget=2, offline_updates=2, updates_per_step=0.05,
-                                eval_episodes=1, eval_episodes_during=1, eval_every=2,
+    # DAgger: the teacher labels the student's own episode, with no critic to compile (R-CRR
+    # and MPO on gripper-less actions: tests/test_action_layout.py)
+    result = _example(name).run(tmp_path / "run", method="dagger", budget=1, offline_fraction=0.0,
+                                updates_per_step=0.05, eval_episodes=1, eval_episodes_during=1, eval_every=1,
                                 dataset_cache=str(tmp_path / "datasets"))
-    assert (result["task"], result["episodes_used"], result["online_episodes"]) == (TASKS[name], 2, 1)
+    assert (result["task"], result["episodes_used"], result["online_episodes"]) == (TASKS[name], 1, 1)
     assert "final_switch_success" not in result  # no gripper class: the mode is the only deterministic policy
     assert len(EpisodeStore(tmp_path / "run" / "online").load_all()) == 1
 

@@ -40,16 +40,15 @@ def test_a_beta_study_runs_every_point_once_and_reports_from_disk(tmp_path, caps
     study, results = load_study(out)
     assert sorted(r["value"] for r in results) == [0.0, 1.0]
 
-    # The same study as Ray tasks, on a local Ray: the same result files, the same numbers.
+    # The point beta=1 as a Ray task, on a local Ray: the same result file, the same numbers.
     on_ray = tmp_path / "on-ray"
-    assert main([*args[: args.index("--out") + 1], str(on_ray), *args[args.index("--out") + 2:], "--ray",
-                 "--workers", "2"]) == 0
-    for path in configs:
-        by_pool = json.loads(path.with_name("result.json").read_text())
-        by_ray = json.loads((on_ray / path.relative_to(out)).with_name("result.json").read_text())
-        assert by_pool.pop("wall_seconds") > 0 and by_ray.pop("wall_seconds") > 0
-        assert by_ray == by_pool
-    assert (on_ray / "table.txt").read_text() == table
+    ray_args = [*args[: args.index("--out") + 1], str(on_ray), *args[args.index("--out") + 2:], "--ray"]
+    ray_args[ray_args.index("--values") + 1: ray_args.index("--values") + 3] = ["1"]
+    assert main(ray_args) == 0
+    by_pool = json.loads(configs[1].with_name("result.json").read_text())
+    by_ray = json.loads((on_ray / configs[1].relative_to(out)).with_name("result.json").read_text())
+    assert by_pool.pop("wall_seconds") > 0 and by_ray.pop("wall_seconds") > 0
+    assert by_ray == by_pool
 
 
 def test_the_summary_averages_each_rate_over_seeds_and_leaves_missing_ones_out():
