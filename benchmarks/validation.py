@@ -189,8 +189,8 @@ def d3rlpy_offline(seed: int, store_dir: Path) -> dict[str, Any]:
     start = time.time()
     crr.fit(dataset, n_steps=OFFLINE["updates"], n_steps_per_epoch=1000, show_progress=False,
             logger_adapter=d3rlpy.logging.NoopAdapterFactory())
-    low, high = gym.make(OFFLINE["task"]).action_space.low, gym.make(OFFLINE["task"]).action_space.high
-    act = lambda obs: low + (crr.predict(obs[None].astype(np.float32))[0] + 1.0) * (high - low) / 2  # noqa: E731
+    space = gym.make(OFFLINE["task"]).action_space
+    act = lambda obs: space.low + (crr.predict(obs[None].astype(np.float32))[0] + 1.0) * (space.high - space.low) / 2  # noqa: E731
     return {"library": f"d3rlpy {D3RLPY_VERSION}", "method": "crr", "updates": OFFLINE["updates"],
             "wall_seconds": time.time() - start, "final_return": evaluation_return(act, OFFLINE["task"])}
 
