@@ -476,9 +476,9 @@ def test_a_critic_support_too_narrow_for_the_returns_is_logged_and_warned_about(
 def test_the_critic_support_is_derived_from_the_reward_range_and_the_discount():
     from robotime.agents.critic import return_support
 
-    assert return_support(0.0, 1.0, 0.99) == pytest.approx((0.0, 100.0))  # robotime's tasks
-    assert return_support(-2.0, 0.5, 0.9) == pytest.approx((-20.0, 5.0))
-    assert return_support(0.5, 1.0, 0.5) == pytest.approx((0.0, 2.0))  # an episode may end after one reward
+    assert return_support(0.0, 1.0, 0.99) == (0.0, 100.0)  # robotime's tasks: exactly, so older runs resume
+    assert return_support(-2.0, 0.5, 0.9) == (-20.0, 5.0)
+    assert return_support(0.5, 1.0, 0.5) == (0.0, 2.0)  # an episode may end after one reward
 
 
 def test_a_run_stores_the_support_it_derived_and_a_user_env_without_a_reward_range_is_told_what_to_give(tmp_path):

@@ -29,6 +29,7 @@ or a periodic copy every ``period`` steps (``CriticConfig.target_update``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Literal
 
 import jax
@@ -72,8 +73,17 @@ class CriticConfig:
 def return_support(reward_min: float, reward_max: float, discount: float) -> tuple[float, float]:
     """The smallest [v_min, v_max] holding every discounted return sum_{i<m} gamma^i r_i of
     rewards r_i in [reward_min, reward_max], for any episode length m (an episode may end at
-    any step): [min(reward_min, 0), max(reward_max, 0)] / (1 - gamma)."""
-    return min(reward_min, 0.0) / (1.0 - discount), max(reward_max, 0.0) / (1.0 - discount)
+    any step): [min(reward_min, 0), max(reward_max, 0)] / (1 - gamma).
+
+    Worked in the decimals the numbers print as, so 1 / (1 - 0.99) is 100, not the float
+    quotient 99.99999999999991: a run's stored support then matches the derived one on resume."""
+    scale = 1 / (1 - _decimal(discount))
+    return float(min(_decimal(reward_min), 0) * scale), float(max(_decimal(reward_max), 0) * scale)
+
+
+def _decimal(x: float) -> Fraction:
+    """The exact value of the shortest decimal that prints as ``x`` (0.99 -> 99/100)."""
+    return Fraction(repr(float(x)))
 
 
 def mixture_probs(logits: Array) -> Array:
