@@ -225,7 +225,7 @@ def _train(args: argparse.Namespace) -> int:
     from robotime.run.loop import train
 
     config = _run_config(args)
-    result = train(config, args.out, show_progress=not args.quiet)
+    result = train(config, args.out, show_progress=not args.quiet, ray_address=args.ray_address)
     lo, hi = result["success_ci95"]
     switch = (f" (with the switch gripper {100 * result['final_switch_success']:.1f} vs "
               f"{100 * result['teacher_switch_success']:.1f} %)" if "final_switch_success" in result else "")
@@ -326,6 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_config_args(p)
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--ray-address", help="with --actors: run the actors on the Ray cluster at this address (e.g. "
+                                         "auto); without it, the run starts a local Ray of --actors CPUs")
     p.set_defaults(func=_train)
 
     p = sub.add_parser("demo", help="teacher, BC, CRR and R-CRR on ministack triplet 1 with the generalist teacher: "

@@ -27,6 +27,7 @@ BEFORE_FIELD: dict[str, Any] = {
     "critic_v_min": 0.0, "critic_v_max": 100.0,
     "critic_atoms": 48,  # 51 before 2bbab6e (2026-12-14 19:31); no stored run is that old
     "warmup_updates": 0, "student_previous_action": "none", "td_next_action": "sampled",
+    "actors": 0, "publish_every": 100, "max_update_lag": 1000,
 }
 
 
@@ -41,6 +42,7 @@ FIELD_GROUPS: dict[str, tuple[str, ...]] = {
                    "critic_atoms"),
     "MPO and R-MPO": ("mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std",
                       "mpo_init_alpha_std"),
+    "acting while learning": ("actors", "publish_every", "max_update_lag"),
     "evaluation and bookkeeping": ("eval_every", "offline_eval_every", "eval_episodes_during", "eval_episodes",
                                    "checkpoint_every", "dataset_cache"),
 }
@@ -112,6 +114,15 @@ class RunConfig:
                       the std follows the E-step: in R-MPO on ministack it fell from 0.5 to
                       0.29 in 15,000 updates (0.35 with 1e-4).
 
+    Acting while learning
+    actors            student episodes come from this many Ray actors (simulators) while the
+                      learner trains (robotime/run/parallel.py); 0: the serial loop, an
+                      episode and then the gradient steps it is owed
+    publish_every     with actors, the learner publishes its policy every this many
+                      gradient steps; an actor starts each episode with the newest
+    max_update_lag    with actors, no new episode starts while the learner owes more than
+                      this many gradient steps (it never runs ahead of the episodes it has)
+
     Evaluation and bookkeeping
     eval_every        evaluate every this many episodes used (and every
                       ``offline_eval_every`` gradient steps for offline-only methods)
@@ -154,6 +165,10 @@ class RunConfig:
     mpo_epsilon_gripper: float = 0.0025
     mpo_epsilon_std: float = 1e-3
     mpo_init_alpha_std: float = 10.0
+    # acting while learning
+    actors: int = 0
+    publish_every: int = 100
+    max_update_lag: int = 1000
     # evaluation and bookkeeping
     eval_every: int = 50
     offline_eval_every: int = 5_000
@@ -209,9 +224,12 @@ class RunConfig:
         if not 0.0 <= self.offline_fraction <= 1.0:
             raise bad("offline_fraction", "must lie in [0, 1]")
         for name in ("batch_size", "num_samples", "n_step", "eval_every", "eval_episodes", "checkpoint_every",
-                     "offline_eval_every"):
+                     "offline_eval_every", "publish_every"):
             if getattr(self, name) < 1:
                 raise bad(name, "must be a positive integer")
+        for name in ("actors", "max_update_lag"):
+            if getattr(self, name) < 0:
+                raise bad(name, "must be 0 or a positive integer")
         if self.updates_per_step <= 0:
             raise bad("updates_per_step", "must be positive (the paper uses 0.2: 1 gradient step per 5 actor steps)")
         if not 0.0 < self.discount < 1.0:

@@ -34,11 +34,8 @@ import jax
 import numpy as np
 from tensorboardX import SummaryWriter
 
-from robotime.agents.critic import CriticConfig
-from robotime.agents.learner import Learner, LearnerConfig, LearnerState
+from robotime.agents.learner import Learner, LearnerState
 from robotime.agents.methods import Method
-from robotime.agents.mpo import MpoConfig
-from robotime.agents.networks import NetworkConfig
 from robotime.config import ConfigError, RunConfig, TrainingDiverged
 from robotime.data.episodes import EpisodeStore, episode_success
 from robotime.data.normalization import ObsNormalizer
@@ -47,9 +44,10 @@ from robotime.distributions import ActionDistribution
 from robotime.gripper import DeterministicController
 from robotime.progress import progress_bar
 from robotime.run.actors import rollout
-from robotime.run.budget import awac_schedule_steps, updates_due
+from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
 from robotime.run.contract import action_layout, check_env, critic_support, episode_limit
+from robotime.run.student import build_learner, student_actor, student_keys, student_view
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
@@ -61,9 +59,6 @@ REPORT_EVERY = 200  # gradient steps between training reports (metrics.jsonl) an
 ACTING_RULES = {"mode": "argmax", "switch": "switch"}  # deterministic ways to act: their gripper rule
 
 
-PREVIOUS_ACTION = "previous_action"
-
-
 def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
     """The names of the losses and statistics in ``metrics``, and of the networks of ``state``
     (actor, critic), that hold a NaN or an infinity."""
@@ -72,29 +67,6 @@ def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
         if params is not None and not all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(params)):
             bad.append(name)
     return bad
-
-
-def student_keys(space: gym.spaces.Dict, obs_mode: str, previous_action: str = "none") -> tuple[str, ...]:
-    """The observation keys a student sees: every vector key (state), or the cameras
-    plus ``proprio`` (vision). The ``previous_action`` key is left out unless the argument
-    ``previous_action`` (``RunConfig.student_previous_action``) is "gripper" or "all": a
-    student imitating a smooth teacher learns to repeat its last action (the copycat
-    problem) and freezes wherever it once paused."""
-    images = [k for k, s in space.items() if len(s.shape) == 3]
-    vectors = [k for k, s in space.items() if len(s.shape) == 1 and k != PREVIOUS_ACTION]
-    if obs_mode == "vision":
-        if not images:
-            raise ConfigError("obs_mode='vision' needs camera observations; the environment has none "
-                              f"(keys {sorted(space)}); make it with cameras or use obs_mode='state'")
-        keys = images + [k for k in vectors if k == "proprio"]
-    else:
-        keys = vectors
-    if previous_action != "none":
-        if PREVIOUS_ACTION not in space.spaces:
-            raise ConfigError(f"student_previous_action={previous_action!r} needs a {PREVIOUS_ACTION!r} "
-                              f"observation; the environment has {sorted(space)}: use 'none'")
-        keys.append(PREVIOUS_ACTION)
-    return tuple(keys)
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -123,6 +95,7 @@ class _Session:
     online_store: EpisodeStore
     running_stats: bool  # the normaliser follows the student episodes (no teacher data)
     recorder: "_Recorder"
+    next_index: int  # the index (reset seed) of the next student episode to start
     bar: Any = None
     task: Any = None
     last_eval: float | None = None
@@ -139,12 +112,15 @@ class Run:
 
     def __init__(self, config: RunConfig, out: str | Path, env: gym.Env | None = None,
                  teacher: Teacher | None = None, eval_env: gym.Env | None = None,
-                 show_progress: bool = True, task_name: str | None = None):
+                 show_progress: bool = True, task_name: str | None = None, ray_address: str | None = None):
         self.config, self.out, self.show_progress = config, Path(out), show_progress
-        self.task_name = task_name
+        self.task_name, self.ray_address = task_name, ray_address
         self.method: Method = config.method_row()
         self.custom_env = env is not None
         self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
+        if config.actors and (self.custom_env or self.custom_teacher):
+            raise ConfigError("actors build the run's environment and teacher in their own processes, which a "
+                              "user's env or teacher object cannot reach: use RunConfig.actors=0 with them")
         data_mode = OBS_MODE_OF_DATA[config.obs_mode]
         # A user's environment is checked against the contract (run/contract.py) before anything is collected.
         self.env = check_env(env) if env is not None else make_env(
@@ -181,33 +157,12 @@ class Run:
         return dataset_dir(self.config)
 
     def _learner(self) -> Learner:
-        c = self.config
-        schedule_steps = awac_schedule_steps(c.offline_updates) if self.method.schedule else 1_100_000
-        cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden, critic_head_sizes=c.critic_head,
-                                                  v_min=c.critic_v_min, v_max=c.critic_v_max,
-                                                  num_atoms=c.critic_atoms, action=action_layout(self.env)),
-                            critic=CriticConfig(next_action=c.td_next_action),
-                            mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_mean=c.mpo_epsilon_mean,
-                                          epsilon_gripper=c.mpo_epsilon_gripper, epsilon_std=c.mpo_epsilon_std,
-                                          init_alpha_std=c.mpo_init_alpha_std),
-                            actor_learning_rate=c.actor_lr, critic_learning_rate=c.critic_lr,
-                            num_action_samples=c.num_samples, schedule_steps=schedule_steps)
-        spec = dict(self.env.observation_space.spaces)
-        if c.student_previous_action == "gripper":
-            spec[PREVIOUS_ACTION] = ((1,), np.float32)
-        return Learner(self.method, spec, cfg, obs_keys=self.keys)
+        return build_learner(self.config, self.env, self.keys)
 
     # -- pieces ----------------------------------------------------------------------
     def _student_obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """What the student networks see: its keys, vector ones normalised, and of
-        ``previous_action`` only the gripper command where the config says so."""
-        if self.normalizer is None:  # only before the first episode of a run without teacher data
-            seen = {k: obs[k] for k in self.keys}
-        else:
-            seen = self.normalizer(obs, self.keys)
-        if self.config.student_previous_action == "gripper":
-            seen[PREVIOUS_ACTION] = seen[PREVIOUS_ACTION][..., -1:]
-        return seen
+        """What the student networks see of batched ``obs`` (``run.student.student_view``)."""
+        return student_view(obs, self.keys, self.normalizer, self.config.student_previous_action)
 
     def _fit_normalizer(self, episodes: list[dict], refit: bool = False) -> None:
         """Load the run's statistics, or (first time, or ``refit``) compute them from ``episodes``."""
@@ -219,14 +174,7 @@ class Run:
             self.normalizer.save(path)
 
     def _student_actor(self, learner: Learner, state: LearnerState, key: jax.Array):
-        counter = iter(range(1 << 30))
-
-        def act(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:
-            student_obs = self._student_obs(batch_obs(obs))
-            action, params = learner.act(state.actor_params, student_obs, jax.random.fold_in(key, next(counter)))
-            return np.asarray(action[0]), ActionDistribution.from_params(jax.device_get(params))
-
-        return act
+        return student_actor(learner, state.actor_params, self._student_obs, key)
 
     def _evaluate(self, learner: Learner, state: LearnerState, episodes: int, label: str,
                   acting: str = "mode") -> EvalResult:
@@ -282,6 +230,7 @@ class Run:
             self._offline_phase(s)
             self._online_phase(s)
             self._checkpoint(s)
+        s.recorder.event({"kind": "trained", "gradient_steps": s.progress.gradient_steps, "episodes_used": s.used})
         return self._final_evaluation(s)
 
     # -- the phases ------------------------------------------------------------------
@@ -312,7 +261,8 @@ class Run:
         offline = Replay.from_episodes(offline_eps, offline=True) if offline_eps else Replay(2, offline=True)
         online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
         online_store.discard_partial()
-        online_eps = [ep for ep, _ in online_store.episodes()]
+        stored = online_store.load_all()
+        online_eps = [ep for ep, _ in stored]
         if len(online_eps) > c.n_online:
             raise ConfigError(f"{self.out / 'online'} holds {len(online_eps)} student episodes, more than the "
                               f"budget's {c.n_online}; it belongs to another run")
@@ -329,8 +279,11 @@ class Run:
         recorder = _Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
                         "gradient_steps": progress.gradient_steps})
+        # Past every stored episode's index (a serial run's are its slots), so no reset seed is used twice.
+        next_index = 1 + max((meta.get("index", slot) for slot, (_, meta) in zip(online_store.indices(), stored)),
+                             default=-1)
         return _Session(learner, state, progress, MixedSampler(offline, online, self._batch_fraction(learner)),
-                        offline_eps, online_eps, online, online_store, running_stats, recorder)
+                        offline_eps, online_eps, online, online_store, running_stats, recorder, next_index)
 
     def _offline_phase(self, s: _Session) -> None:
         """Gradient steps on D alone: all of an offline-only method's training, AWAC's first
@@ -349,29 +302,85 @@ class Run:
     def _online_phase(self, s: _Session) -> None:
         """Student episodes until the budget is spent, each saved as it completes and followed
         by the gradient steps it is owed; after a resume, first the steps owed for the
-        episodes on disk."""
-        c, offline_steps = self.config, self._offline_steps()
+        episodes on disk. With ``actors``, the episodes come from Ray actors meanwhile."""
+        c = self.config
         s.progress.online_env_steps = sum(len(e["actions"]) for e in s.online_eps)
-        self._train_until(s, updates_due(s.progress.online_env_steps, c.updates_per_step, offline_steps))
+        self._train_until(s, self._owed(s))
+        if c.actors and len(s.online_eps) < c.n_online:
+            return self._online_phase_with_actors(s)
         while len(s.online_eps) < c.n_online:
             slot = s.online_store.begin_episode({"policy": "student"})
             actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(c.seed * 104_729 + slot))
             ep = rollout(self.env, actor, self.teacher, seed=_online_seed(c.seed, slot))
-            s.online_store.append(ep, {"policy": "student", "seed": _online_seed(c.seed, slot),
-                                       "success": episode_success(ep), "gradient_steps": s.progress.gradient_steps},
-                                  slot=slot)
-            s.online_eps.append(ep)
-            s.online.add_episode(ep)
-            s.recorder.episode(s.progress.gradient_steps, s.used, ep)
-            if s.running_stats:
-                self._fit_normalizer(s.online_eps, refit=True)
-            s.progress.online_env_steps += len(ep["actions"])
-            self._train_until(s, updates_due(s.progress.online_env_steps, c.updates_per_step, offline_steps))
-            s.bar.update(s.task, completed=len(s.online_eps), description=self._describe(s))
-            if len(s.online_eps) % c.checkpoint_every == 0:
-                self._checkpoint(s)
-            if s.used % c.eval_every == 0 and len(s.online_eps) < c.n_online:
-                self._evaluate_during(s)
+            self._keep_student_episode(s, ep, slot, s.progress.gradient_steps, slot)
+            self._train_until(s, self._owed(s))
+            self._after_student_episode(s)
+
+    def _online_phase_with_actors(self, s: _Session) -> None:
+        """The online phase with episodes from ``actors`` Ray actors while the learner trains
+        (run/parallel.py): episode i starts from the serial loop's reset seed of slot i."""
+        from robotime.ray_engine import ray_session
+        from robotime.run.parallel import ActorPool, PublishedPolicy
+
+        import ray
+
+        c = self.config
+        def publish() -> tuple[Any, int]:
+            host = jax.device_get(s.state.actor_params)
+            steps = s.progress.gradient_steps
+            return ray.put(PublishedPolicy(steps, host, self.normalizer)), steps
+
+        with ray_session(self.ray_address, c.actors):
+            pool = ActorPool(c, c.actors)
+            try:
+                policy = publish()
+                while len(s.online_eps) < c.n_online:
+                    while (pool.idle and len(s.online_eps) + pool.in_flight < c.n_online
+                           and self._owed(s) - s.progress.gradient_steps <= c.max_update_lag):
+                        i = s.next_index
+                        pool.start(*policy, i, _online_seed(c.seed, i), c.seed * 104_729 + i)
+                        s.next_index += 1
+                    behind = self._owed(s) > s.progress.gradient_steps
+                    if behind:
+                        self._train_until(s, min(self._owed(s), s.progress.gradient_steps + c.publish_every))
+                        policy = publish()
+                    for arrival in pool.arrivals(wait=not behind):
+                        if arrival.episode is None:
+                            s.recorder.event({"kind": "actor_died", "index": arrival.index,
+                                              "gradient_steps": s.progress.gradient_steps})
+                            continue
+                        slot = s.online_store.begin_episode({"policy": "student"})
+                        self._keep_student_episode(s, arrival.episode, slot, arrival.policy_steps, arrival.index)
+                        self._after_student_episode(s)
+            finally:
+                pool.close()
+        self._train_until(s, self._owed(s))
+
+    def _owed(self, s: _Session) -> int:
+        """The gradient steps due for the student steps stored so far (``run.budget.updates_due``)."""
+        return updates_due(s.progress.online_env_steps, self.config.updates_per_step, self._offline_steps())
+
+    def _keep_student_episode(self, s: _Session, ep: dict, slot: int, policy_steps: int, index: int) -> None:
+        """Store a student episode in the slot it began and give it to the replay; ``policy_steps``:
+        the gradient steps of the policy that acted, ``index``: the episode's reset seed's index."""
+        c = self.config
+        s.online_store.append(ep, {"policy": "student", "seed": _online_seed(c.seed, index), "index": index,
+                                   "success": episode_success(ep), "gradient_steps": policy_steps}, slot=slot)
+        s.online_eps.append(ep)
+        s.online.add_episode(ep)
+        s.recorder.episode(s.progress.gradient_steps, s.used, ep)
+        if s.running_stats:
+            self._fit_normalizer(s.online_eps, refit=True)
+        s.progress.online_env_steps += len(ep["actions"])
+
+    def _after_student_episode(self, s: _Session) -> None:
+        """The progress bar, and the checkpoint and evaluation that fall due with a stored episode."""
+        c = self.config
+        s.bar.update(s.task, completed=len(s.online_eps), description=self._describe(s))
+        if len(s.online_eps) % c.checkpoint_every == 0:
+            self._checkpoint(s)
+        if s.used % c.eval_every == 0 and len(s.online_eps) < c.n_online:
+            self._evaluate_during(s)
 
     def _offline_steps(self) -> int:
         """Gradient steps on D alone before the first student episode: all of an offline-only
@@ -639,14 +648,16 @@ class _Recorder:
 
 
 def train(config: RunConfig, out: str | Path, env: gym.Env | None = None, teacher: Teacher | None = None,
-          eval_env: gym.Env | None = None, show_progress: bool = True, task_name: str | None = None
-          ) -> dict[str, Any]:
+          eval_env: gym.Env | None = None, show_progress: bool = True, task_name: str | None = None,
+          ray_address: str | None = None) -> dict[str, Any]:
     """Run (or resume) one budgeted training run and return its result (see module docstring).
 
     ``env`` and ``teacher`` replace the task's own: any ``gymnasium.Env`` that keeps the
     environment contract (``run/contract.py``), and any callable from batched observations to
     a ``robotime.distributions.ActionDistribution`` of its action layout. ``task_name`` is what
     the result records as the task of such an env (default: its registered id, else its class).
+    With ``config.actors``, the actors run on the Ray cluster at ``ray_address``, else on the
+    Ray already initialised, else on a local Ray that the run starts and stops.
     """
     return Run(config, out, env=env, teacher=teacher, eval_env=eval_env, show_progress=show_progress,
-               task_name=task_name).run()
+               task_name=task_name, ray_address=ray_address).run()

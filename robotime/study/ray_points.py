@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 from robotime.config import RunConfig
 from robotime.processes import WorkerDied
+from robotime.ray_engine import ray_session
 
 if TYPE_CHECKING:
     from robotime.study.grid import GridPoint
@@ -37,13 +38,7 @@ def run_on_ray(points: Sequence["GridPoint"], todo: Sequence[int], workers: int,
     ``workers`` CPUs that this call starts (and stops), or on the cluster at ``address``."""
     import ray
 
-    started = not ray.is_initialized()
-    if started:
-        local = {"num_cpus": max(1, workers)} if address is None else {}
-        if address is None:  # Ray nices its workers by default; a point should train at the user's priority
-            os.environ.setdefault("RAY_worker_niceness", "0")
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, **local)
-    try:
+    with ray_session(address, workers):
         task = ray.remote(num_cpus=1, max_retries=RETRIES)(_train_in)
         index = {task.remote(os.getcwd(), points[i].config, str(points[i].out)): i for i in todo}
         results, pending = {}, list(index)
@@ -61,6 +56,3 @@ def run_on_ray(points: Sequence["GridPoint"], todo: Sequence[int], workers: int,
             if on_result is not None:
                 on_result(points[i], results[i])
         return results
-    finally:
-        if started:
-            ray.shutdown()

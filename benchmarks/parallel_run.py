@@ -1,0 +1,120 @@
+"""One budgeted run serial and with actors (``RunConfig.actors``), in the same process, and the
+two parts of its work, each measured alone:
+
+- ``sim_s``: the student's simulation and policy inference, from a ``SimulatorActor`` running
+  ``--sim-episodes`` episodes with the parallel run's final policy, scaled to the run's student
+  episodes;
+- ``learner_s``: sampling and gradient steps on the parallel run's data, ``--learner-updates``
+  of them timed and scaled to the run's gradient steps.
+
+A run's wall time is its training (the ``trained`` event of its ``metrics.jsonl``; the final
+evaluation is left out, the same for both). The goal (issue 22): the parallel run at most 1.15x
+max(sim_s, learner_s) and at most 0.7x the serial run, with the same gradient steps.
+Results: ``<out>/summary.json`` (``serial_wall_s``, ``parallel_wall_s``, ``sim_s``,
+``learner_s``, both runs' final successes) and the two run directories.
+
+    python benchmarks/parallel_run.py --budget 1000 --actors 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from robotime.config import RunConfig  # noqa: E402
+from robotime.data.episodes import EpisodeStore  # noqa: E402
+from robotime.data.replay import MixedSampler, Replay  # noqa: E402
+from robotime.run.loop import load_trained, train  # noqa: E402
+from robotime.run.parallel import PublishedPolicy, SimulatorActor  # noqa: E402
+
+
+def trained_seconds(run: Path) -> float:
+    """The run's wall time up to the end of training, from its ``metrics.jsonl``."""
+    events = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    ends = [e["wall_seconds"] for e in events if e["kind"] == "trained"]
+    if len(ends) != 1 or sum(e["kind"] == "start" for e in events) != 1:
+        raise SystemExit(f"{run} was resumed or is unfinished: delete it and run again for a timing")
+    return ends[0]
+
+
+def simulation_seconds(run: Path, config: RunConfig, episodes: int) -> float:
+    """Seconds per student episode of simulation and inference, acting with ``run``'s final policy."""
+    trained, learner, state = load_trained(run)
+    policy = PublishedPolicy(int(state.step), jax.device_get(state.actor_params), trained.normalizer)
+    actor = SimulatorActor(config, os.getcwd())
+    actor.episode(policy, seed=0, key=0)  # compiles
+    start = time.perf_counter()
+    for i in range(episodes):
+        actor.episode(policy, seed=1 + i, key=1 + i)
+    return (time.perf_counter() - start) / episodes
+
+
+def learner_seconds(run: Path, config: RunConfig, updates: int) -> float:
+    """Seconds per gradient step (sampling included) on ``run``'s teacher and student episodes."""
+    trained, learner, state = load_trained(run)
+    teacher_store = EpisodeStore(trained._dataset_dir())
+    offline = Replay.from_episodes([teacher_store.load(i)[0] for i in teacher_store.indices()[: config.n_offline]],
+                                   offline=True)
+    online = Replay.from_episodes([e for e, _ in EpisodeStore(run / "online").load_all()], offline=False)
+    sampler = MixedSampler(offline, online, trained._batch_fraction(learner))
+
+    def update(state, i: int):
+        batch = sampler.sample(np.random.default_rng(i), config.batch_size, config.n_step, config.discount,
+                               reward_key=config.method_row().reward_key, step=i)
+        batch = {**batch, "obs": trained._student_obs(batch["obs"]), "next_obs": trained._student_obs(batch["next_obs"])}
+        return learner.update(state, batch, jax.random.PRNGKey(i))[0]
+
+    state = jax.block_until_ready(update(state, 0))  # compiles
+    start = time.perf_counter()
+    for i in range(updates):
+        state = update(state, i)
+    jax.block_until_ready(state)
+    return (time.perf_counter() - start) / updates
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--budget", type=int, default=1000)
+    parser.add_argument("--actors", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sim-episodes", type=int, default=100)
+    parser.add_argument("--learner-updates", type=int, default=5000)
+    parser.add_argument("--dataset-cache", default="benchmarks/results/generalist_budget/datasets")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/parallel_run"))
+    args = parser.parse_args()
+    # The budget study's R-CRR (benchmarks/results/generalist_budget); no evaluations during the run.
+    base = RunConfig(task="ministack", triplet="1", teacher="generalist", method="r-crr", budget=args.budget,
+                     offline_fraction=0.5, batch_size=256, updates_per_step=1.0, eval_episodes=100,
+                     eval_every=args.budget, seed=args.seed, dataset_cache=args.dataset_cache)
+    runs = {"serial": (args.out / f"serial-s{args.seed}", base),
+            "parallel": (args.out / f"actors{args.actors}-s{args.seed}", dataclasses.replace(base, actors=args.actors))}
+    results = {name: train(config, out) for name, (out, config) in runs.items()}
+    out, config = runs["parallel"]
+    sim_s = simulation_seconds(out, config, args.sim_episodes) * config.n_online
+    learner_s = learner_seconds(out, config, args.learner_updates) * results["parallel"]["gradient_steps"]
+    summary = {
+        "budget": args.budget, "actors": args.actors, "seed": args.seed, "cpus": os.cpu_count(),
+        "serial_wall_s": trained_seconds(runs["serial"][0]), "parallel_wall_s": trained_seconds(out),
+        "sim_s": sim_s, "learner_s": learner_s,
+        "gradient_steps": {k: r["gradient_steps"] for k, r in results.items()},
+        "final_success": {k: r["final_success"] for k, r in results.items()},
+        "final_switch_success": {k: r.get("final_switch_success") for k, r in results.items()},
+        "sim_episodes_timed": args.sim_episodes, "learner_updates_timed": args.learner_updates,
+    }
+    summary["parallel_over_bound"] = summary["parallel_wall_s"] / max(sim_s, learner_s)
+    summary["parallel_over_serial"] = summary["parallel_wall_s"] / summary["serial_wall_s"]
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    print(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    main()

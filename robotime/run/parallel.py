@@ -1,0 +1,155 @@
+"""Student episodes from Ray actors while the learner trains (``RunConfig.actors`` > 0).
+
+The learner (the run's own process) takes the gradient steps owed for the student steps that
+have arrived (``run.budget.updates_due``) and publishes its policy every ``publish_every``
+of them. Each actor runs whole episodes in its own simulator, starts each with the newest
+policy published, and sends the episode back with the distribution every step was sampled
+from: R-CRR's prior and the stored behaviour need that one, not the learner's policy when
+the episode arrives.
+
+- **The ratio.** The learner never trains ahead of the episodes it holds (it waits for the
+  next), and no episode starts while it owes more than ``max_update_lag`` gradient steps
+  (the actors wait), so a finished run has taken the serial loop's gradient steps.
+- **The budget.** An episode counts once it is in the run's store. An actor that dies is
+  replaced; the episode it had in flight never arrives and is not counted (its seed is not
+  used again), so a new one is started in its place. A learner killed at any point takes its
+  local Ray and actors with it, and the resumed run starts again from the stored episodes.
+
+``EpisodeActor`` is what the learner needs of an actor; ``SimulatorActor`` is one for the
+built-in tasks, and a real robot's client could implement the same method.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import jax
+
+from robotime.config import ConfigError, RunConfig
+from robotime.data.normalization import ObsNormalizer
+from robotime.processes import WorkerDied
+from robotime.run.actors import rollout
+from robotime.run.collect import OBS_MODE_OF_DATA
+from robotime.run.contract import critic_support
+from robotime.run.student import build_learner, student_actor, student_keys, student_view
+from robotime.tasks.registry import make_env
+from robotime.teachers.registry import make_teacher
+
+ACTOR_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"  # one core per actor
+DEATHS_PER_ACTOR = 3  # actor deaths, per actor of the run, before the run gives up
+
+
+@dataclass(frozen=True)
+class PublishedPolicy:
+    """The student policy as the learner published it after ``gradient_steps`` updates."""
+
+    gradient_steps: int
+    actor_params: Any  # host arrays
+    normalizer: ObsNormalizer | None
+
+
+class EpisodeActor(Protocol):
+    def episode(self, policy: PublishedPolicy, seed: int, key: int) -> dict:
+        """One whole student episode from reset ``seed``, acting by ``policy`` with PRNG ``key``,
+        in the episode-store format (run/actors.py), behaviour and teacher distributions included."""
+
+
+class SimulatorActor:
+    """An ``EpisodeActor`` of a built-in task: its own simulator, the teacher (each step's
+    teacher distribution is stored with the episode) and the student's network."""
+
+    def __init__(self, config: RunConfig, cwd: str) -> None:
+        os.chdir(cwd)  # a teacher file or run given by a relative path
+        self.env = make_env(config.task, config.triplet, obs_mode=OBS_MODE_OF_DATA[config.obs_mode],
+                            image_size=config.image_size, reward="sparse")
+        config = critic_support(config, self.env)  # the learner's networks, support included
+        self.teacher = make_teacher(config.task, config.teacher, config.triplet)
+        self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
+        self.learner = build_learner(config, self.env, self.keys)
+        self.previous_action = config.student_previous_action
+
+    def episode(self, policy: PublishedPolicy, seed: int, key: int) -> dict:
+        view = functools.partial(student_view, keys=self.keys, normalizer=policy.normalizer,
+                                 previous_action=self.previous_action)
+        act = student_actor(self.learner, policy.actor_params, view, jax.random.PRNGKey(key))
+        return rollout(self.env, act, self.teacher, seed=seed)
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """An episode back from an actor (``episode`` None: the actor died with it in flight)."""
+
+    index: int
+    episode: dict | None
+    policy_steps: int  # the gradient steps of the policy it was sampled with
+
+
+class ActorPool:
+    """``n`` Ray actors (``SimulatorActor``), each with at most one episode in flight; one that
+    dies is replaced by a new one (in the driver's Ray, which ``ray_engine.ray_session`` opens)."""
+
+    def __init__(self, config: RunConfig, n: int) -> None:
+        import ray
+
+        if n < 1:
+            raise ConfigError(f"an actor pool needs at least one actor, not {n}")
+        self._ray, self._config, self._created = ray, config, 0
+        self.deaths = 0
+        self._idle = [self._new_actor() for _ in range(n)]
+        self._flight: dict[Any, tuple[Any, int, int]] = {}  # episode ref -> (actor, index, policy steps)
+
+    def _new_actor(self) -> Any:
+        cls = self._ray.remote(num_cpus=1, max_restarts=0)(SimulatorActor)
+        self._created += 1
+        return cls.options(name=f"robotime-actor-{self._created}",
+                           runtime_env={"env_vars": {"XLA_FLAGS": ACTOR_XLA_FLAGS}}
+                           ).remote(self._config, os.getcwd())
+
+    @property
+    def idle(self) -> int:
+        return len(self._idle)
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._flight)
+
+    def start(self, policy_ref: Any, policy_steps: int, index: int, seed: int, key: int) -> None:
+        """Episode ``index`` from reset ``seed`` on an idle actor, with the policy ``policy_ref`` holds."""
+        actor = self._idle.pop()
+        self._flight[actor.episode.remote(policy_ref, seed, key)] = (actor, index, policy_steps)
+
+    def arrivals(self, wait: bool) -> list[Arrival]:
+        """The episodes sent back (at least one when ``wait``), and those lost with a dead actor."""
+        if not self._flight:
+            return []
+        done, _ = self._ray.wait(list(self._flight), num_returns=1, timeout=None if wait else 0)
+        done += self._ray.wait([r for r in self._flight if r not in done], num_returns=len(self._flight) - len(done),
+                               timeout=0)[0]
+        arrived = []
+        for ref in done:
+            actor, index, steps = self._flight.pop(ref)
+            try:
+                arrived.append(Arrival(index, self._ray.get(ref), steps))
+                self._idle.append(actor)
+            except self._ray.exceptions.RayActorError:
+                self._replace(actor)
+                arrived.append(Arrival(index, None, steps))
+            except self._ray.exceptions.RayTaskError as err:  # the episode raised: the user sees its own error
+                raise err.cause from None
+        return arrived
+
+    def _replace(self, dead: Any) -> None:
+        self.deaths += 1
+        if self.deaths > DEATHS_PER_ACTOR * (len(self._idle) + len(self._flight) + 1):
+            raise WorkerDied(f"{self.deaths} actors died (killed, or out of memory); run the same command again: "
+                             "the run resumes with every episode it stored")
+        self._ray.kill(dead)
+        self._idle.append(self._new_actor())
+
+    def close(self) -> None:
+        for actor in self._idle + [a for a, _, _ in self._flight.values()]:
+            self._ray.kill(actor)
+        self._idle, self._flight = [], {}

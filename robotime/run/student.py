@@ -1,0 +1,90 @@
+"""The student as the run's learner process and its actors both build it: the observations it
+sees (``student_keys``, ``student_view``), its networks and update (``build_learner``) and how it
+acts online (``student_actor``)."""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import gymnasium as gym
+import jax
+import numpy as np
+
+from robotime.agents.critic import CriticConfig
+from robotime.agents.learner import Learner, LearnerConfig
+from robotime.agents.mpo import MpoConfig
+from robotime.agents.networks import NetworkConfig
+from robotime.config import ConfigError, RunConfig
+from robotime.data.normalization import ObsNormalizer
+from robotime.distributions import ActionDistribution
+from robotime.run.actors import Actor
+from robotime.run.budget import awac_schedule_steps
+from robotime.run.contract import action_layout
+from robotime.teachers.base import batch_obs
+
+PREVIOUS_ACTION = "previous_action"
+
+
+def student_keys(space: gym.spaces.Dict, obs_mode: str, previous_action: str = "none") -> tuple[str, ...]:
+    """The observation keys a student sees: every vector key (state), or the cameras
+    plus ``proprio`` (vision). The ``previous_action`` key is left out unless the argument
+    ``previous_action`` (``RunConfig.student_previous_action``) is "gripper" or "all": a
+    student imitating a smooth teacher learns to repeat its last action (the copycat
+    problem) and freezes wherever it once paused."""
+    images = [k for k, s in space.items() if len(s.shape) == 3]
+    vectors = [k for k, s in space.items() if len(s.shape) == 1 and k != PREVIOUS_ACTION]
+    if obs_mode == "vision":
+        if not images:
+            raise ConfigError("obs_mode='vision' needs camera observations; the environment has none "
+                              f"(keys {sorted(space)}); make it with cameras or use obs_mode='state'")
+        keys = images + [k for k in vectors if k == "proprio"]
+    else:
+        keys = vectors
+    if previous_action != "none":
+        if PREVIOUS_ACTION not in space.spaces:
+            raise ConfigError(f"student_previous_action={previous_action!r} needs a {PREVIOUS_ACTION!r} "
+                              f"observation; the environment has {sorted(space)}: use 'none'")
+        keys.append(PREVIOUS_ACTION)
+    return tuple(keys)
+
+
+def build_learner(config: RunConfig, env: gym.Env, keys: Sequence[str]) -> Learner:
+    """The learner of ``config``'s method for ``env``'s spaces; the student sees ``keys``."""
+    c, method = config, config.method_row()
+    schedule_steps = awac_schedule_steps(c.offline_updates) if method.schedule else 1_100_000
+    cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden, critic_head_sizes=c.critic_head,
+                                              v_min=c.critic_v_min, v_max=c.critic_v_max,
+                                              num_atoms=c.critic_atoms, action=action_layout(env)),
+                        critic=CriticConfig(next_action=c.td_next_action),
+                        mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_mean=c.mpo_epsilon_mean,
+                                      epsilon_gripper=c.mpo_epsilon_gripper, epsilon_std=c.mpo_epsilon_std,
+                                      init_alpha_std=c.mpo_init_alpha_std),
+                        actor_learning_rate=c.actor_lr, critic_learning_rate=c.critic_lr,
+                        num_action_samples=c.num_samples, schedule_steps=schedule_steps)
+    spec = dict(env.observation_space.spaces)
+    if c.student_previous_action == "gripper":
+        spec[PREVIOUS_ACTION] = ((1,), np.float32)
+    return Learner(method, spec, cfg, obs_keys=tuple(keys))
+
+
+def student_view(obs: dict[str, np.ndarray], keys: Sequence[str], normalizer: ObsNormalizer | None,
+                 previous_action: str) -> dict[str, np.ndarray]:
+    """What the student networks see of batched ``obs``: its keys, vector ones normalised
+    (``normalizer`` None only before the first episode of a run without teacher data), and of
+    ``previous_action`` only the gripper command where ``previous_action`` is "gripper"."""
+    seen = {k: obs[k] for k in keys} if normalizer is None else normalizer(obs, keys)
+    if previous_action == "gripper":
+        seen[PREVIOUS_ACTION] = seen[PREVIOUS_ACTION][..., -1:]
+    return seen
+
+
+def student_actor(learner: Learner, actor_params: object, view: Callable[[dict], dict], key: jax.Array) -> Actor:
+    """Act online as the student does: a sample of its policy at ``actor_params``, with the
+    distribution it was sampled from (the step's behaviour distribution)."""
+    counter = iter(range(1 << 30))
+
+    def act(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:
+        action, params = learner.act(actor_params, view(batch_obs(obs)), jax.random.fold_in(key, next(counter)))
+        return np.asarray(action[0]), ActionDistribution.from_params(jax.device_get(params))
+
+    return act

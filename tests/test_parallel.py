@@ -1,0 +1,83 @@
+"""Student episodes from Ray actors while the learner trains, against the serial loop."""
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from robotime.config import ConfigError, RunConfig
+from robotime.data.episodes import EpisodeStore
+from robotime.run.loop import train
+
+TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
+            offline_eval_every=5, checkpoint_every=1, method="r-crr", offline_fraction=0.5, updates_per_step=0.2,
+            publish_every=10)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # the runs use it, and do not stop it
+    yield ray
+    ray.shutdown()
+
+
+def config(tmp_path, **kw) -> RunConfig:
+    return RunConfig(**{**TINY, "dataset_cache": str(tmp_path / "datasets"), **kw})
+
+
+def stored(out) -> list[tuple[dict, dict]]:
+    return EpisodeStore(out / "online").load_all()
+
+
+def test_actors_spend_the_budget_of_the_serial_loop_and_store_the_distribution_each_step_was_sampled_from(
+        tmp_path, local_ray):
+    serial = train(config(tmp_path, budget=12), tmp_path / "serial", show_progress=False)
+    parallel = train(config(tmp_path, budget=12, actors=2), tmp_path / "parallel", show_progress=False)
+    for key in ("episodes_used", "offline_episodes", "online_episodes", "gradient_steps"):
+        assert parallel[key] == serial[key], key
+    assert parallel["online_episodes"] == 6 and parallel["gradient_steps"] > 0
+
+    ours, theirs = stored(tmp_path / "parallel"), stored(tmp_path / "serial")
+    assert sorted(m["index"] for _, m in ours) == list(range(6))  # each reset seed once
+    assert sorted(m["seed"] for _, m in ours) == sorted(m["seed"] for _, m in theirs)
+    # Episode 0 starts with the policy after the same gradient steps, the same seed and PRNG key in
+    # both loops: an actor acts as the serial student does, and stores what it sampled from.
+    first = {m["index"]: e for e, m in ours}[0]
+    serial_first = {m["index"]: e for e, m in theirs}[0]
+    np.testing.assert_allclose(first["actions"][:5], serial_first["actions"][:5], atol=1e-4)
+    for name, value in serial_first["behaviour"].items():
+        np.testing.assert_allclose(first["behaviour"][name][:5], value[:5], atol=1e-4)
+    assert [m["gradient_steps"] for e, m in ours if m["index"] == 0] == [0]  # R-CRR: no offline phase here
+
+
+def test_an_actor_killed_mid_run_is_replaced_and_its_episode_is_not_counted(tmp_path, local_ray):
+    out = tmp_path / "run"
+    cfg = config(tmp_path, budget=24, actors=2)
+    outcome = {}
+    runner = threading.Thread(target=lambda: outcome.update(train(cfg, out, show_progress=False)))
+    runner.start()
+    deadline = time.time() + 300
+    while len(list((out / "online").glob("*.npz"))) < 2 and time.time() < deadline:  # two episodes stored
+        time.sleep(0.1)
+    local_ray.kill(local_ray.get_actor("robotime-actor-1"), no_restart=True)
+    runner.join(timeout=600)
+
+    assert outcome["online_episodes"] == 12 and outcome["episodes_used"] == 24
+    store = EpisodeStore(out / "online")
+    assert len(store) == 12 and not store.partial_episodes()
+    events = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    lost = [e["index"] for e in events if e["kind"] == "actor_died"]
+    assert len(lost) == 1
+    assert lost[0] not in [m["index"] for _, m in stored(out)]  # the cut-off episode is nowhere in the store
+
+
+def test_actors_refuse_a_users_own_environment(tmp_path):
+    from robotime.tasks.registry import make_env
+
+    env = make_env("ministack", "1", obs_mode="state", reward="sparse")
+    with pytest.raises(ConfigError, match="actors=0"):
+        train(config(tmp_path, budget=12, actors=1), tmp_path / "run", env=env, show_progress=False)
