@@ -18,8 +18,9 @@ steps before it, plotted in ``<out>/<task>.png``); ``<out>/summary.json`` has on
 comparison: task, setting, robotime's figure, the peer's, the seeds. A finished run is read
 back, not trained again. Needs the ``bench`` extra (see benchmarks/d3rlpy_baseline.py).
 
-    python benchmarks/validation.py --task Pendulum-v1 --seeds 0 1 2
-    python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2
+    python benchmarks/validation.py --task Pendulum-v1 --seeds 0 1 2 --set n_step=1  # one-step targets, as SAC's
+    python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2 --set n_step=1
+    python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2  # robotime's default 5-step targets
     python benchmarks/validation.py --task Reacher-v5 --seeds 0 --set mpo_epsilon_mean=0.01  # a variant
     python benchmarks/validation.py --comparison offline --seeds 0 1 2
     python benchmarks/validation.py --comparison kickstart --seeds 0 1 2

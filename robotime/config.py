@@ -86,6 +86,10 @@ class RunConfig:
     hidden            layer sizes of each network's observation MLP
 
     The critic
+    n_step            the TD target bootstraps after this many steps of the stored episode,
+                      with no off-policy correction: 5 (the paper's) for a reward only at
+                      success; 1 for a reward at every step (on Reacher-v5, MPO ends at -9.9
+                      with 5 and -6.5 with 1; docs/results.md, "Checked against a peer")
     td_next_action    the next action of the critic's TD target: "sampled" from the policy (the
                       paper's; the critic values the sampled policy) or its "mode" (the
                       critic values the deterministic policy that is evaluated; CRR's
