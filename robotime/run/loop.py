@@ -319,12 +319,13 @@ class Run:
     def _online_phase_with_actors(self, s: _Session) -> None:
         """The online phase with episodes from ``actors`` Ray actors while the learner trains
         (run/parallel.py): episode i starts from the serial loop's reset seed of slot i."""
+        import ray
+
         from robotime.ray_engine import ray_session
         from robotime.run.parallel import ActorPool, PublishedPolicy
 
-        import ray
-
         c = self.config
+
         def publish() -> tuple[Any, int]:
             host = jax.device_get(s.state.actor_params)
             steps = s.progress.gradient_steps

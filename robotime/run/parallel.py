@@ -125,9 +125,10 @@ class ActorPool:
         """The episodes sent back (at least one when ``wait``), and those lost with a dead actor."""
         if not self._flight:
             return []
-        done, _ = self._ray.wait(list(self._flight), num_returns=1, timeout=None if wait else 0)
-        done += self._ray.wait([r for r in self._flight if r not in done], num_returns=len(self._flight) - len(done),
-                               timeout=0)[0]
+        refs = list(self._flight)
+        if wait:
+            self._ray.wait(refs, num_returns=1)
+        done, _ = self._ray.wait(refs, num_returns=len(refs), timeout=0)  # every one back by now
         arrived = []
         for ref in done:
             actor, index, steps = self._flight.pop(ref)
