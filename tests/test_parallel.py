@@ -1,6 +1,9 @@
 """Student episodes from Ray actors while the learner trains, against the serial loop."""
 
 import json
+import os
+import signal
+import subprocess
 import threading
 import time
 
@@ -63,7 +66,9 @@ def test_an_actor_killed_mid_run_is_replaced_and_its_episode_is_not_counted(tmp_
     deadline = time.time() + 300
     while len(list((out / "online").glob("*.npz"))) < 2 and time.time() < deadline:  # two episodes stored
         time.sleep(0.1)
-    local_ray.kill(local_ray.get_actor("robotime-actor-1"), no_restart=True)
+    # kill -9 of this run's newest actor process (Ray names it after the class), mid-episode
+    pids = subprocess.run(["pgrep", "-n", "-f", "ray::SimulatorActor"], capture_output=True, text=True).stdout.split()
+    os.kill(int(pids[0]), signal.SIGKILL)
     runner.join(timeout=600)
 
     assert outcome["online_episodes"] == 12 and outcome["episodes_used"] == 24
