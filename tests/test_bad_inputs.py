@@ -17,6 +17,7 @@ import pytest
 from robotime.cli import main
 from robotime.config import RunConfig
 from robotime.distributions import ActionLayout
+from robotime.run.loop import train
 
 DOC = Path(__file__).parents[1] / "docs" / "bad-inputs.md"
 ROW = re.compile(r"^\| `([a-z0-9-]+)` \| (.*?) \| (.*?) \|$", re.M)
@@ -135,6 +136,7 @@ CASES: dict[str, Callable[[], str]] = {
     "env-reward": lambda: _error(lambda: _check(_env(info={}, step=lambda self, a: (
         self.observation_space.sample(), [0.0, 1.0], False, False, {})))),
     "env-reward-range": lambda: _error(lambda: _support(_env())),
+    "api-actors-own-env": lambda: _error(lambda: train(RunConfig(actors=2), "run", env=_env())),
     "api-load-policy-missing": lambda: _load_policy("nowhere"),
     "api-load-policy-garbage": lambda: (Path("bad.policy").write_bytes(b"garbage"), _load_policy("bad.policy"))[1],
     "file-store-missing": lambda: _store("nowhere"),

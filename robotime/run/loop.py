@@ -47,8 +47,8 @@ from robotime.run.actors import rollout
 from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
 from robotime.run.contract import action_layout, check_env, critic_support, episode_limit
-from robotime.run.student import build_learner, student_actor, student_keys, student_view
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
+from robotime.run.student import build_learner, student_actor, student_keys, student_view
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
 from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
