@@ -97,16 +97,16 @@ class ActorPool:
         if n < 1:
             raise ConfigError(f"an actor pool needs at least one actor, not {n}")
         self._ray, self._config, self._created = ray, config, 0
+        self._actor_class = ray.remote(num_cpus=1, max_restarts=0)(SimulatorActor)
         self.deaths = 0
         self._idle = [self._new_actor() for _ in range(n)]
         self._flight: dict[Any, tuple[Any, int, int]] = {}  # episode ref -> (actor, index, policy steps)
 
     def _new_actor(self) -> Any:
-        cls = self._ray.remote(num_cpus=1, max_restarts=0)(SimulatorActor)
         self._created += 1
-        return cls.options(name=f"robotime-actor-{self._created}",
-                           runtime_env={"env_vars": {"XLA_FLAGS": ACTOR_XLA_FLAGS}}
-                           ).remote(self._config, os.getcwd())
+        return self._actor_class.options(name=f"robotime-actor-{self._created}",
+                                         runtime_env={"env_vars": {"XLA_FLAGS": ACTOR_XLA_FLAGS}}
+                                         ).remote(self._config, os.getcwd())
 
     @property
     def idle(self) -> int:
