@@ -310,7 +310,7 @@ class Run:
             return self._online_phase_with_actors(s)
         while len(s.online_eps) < c.n_online:
             slot = s.online_store.begin_episode({"policy": "student"})
-            actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(c.seed * 104_729 + slot))
+            actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(_online_key(c.seed, slot)))
             ep = rollout(self.env, actor, self.teacher, seed=_online_seed(c.seed, slot))
             self._keep_student_episode(s, ep, slot, s.progress.gradient_steps, slot)
             self._train_until(s, self._owed(s))
@@ -339,7 +339,7 @@ class Run:
                     while (pool.idle and len(s.online_eps) + pool.in_flight < c.n_online
                            and self._owed(s) - s.progress.gradient_steps <= c.max_update_lag):
                         i = s.next_index
-                        pool.start(*policy, i, _online_seed(c.seed, i), c.seed * 104_729 + i)
+                        pool.start(*policy, i, _online_seed(c.seed, i), _online_key(c.seed, i))
                         s.next_index += 1
                     behind = self._owed(s) > s.progress.gradient_steps
                     if behind:
@@ -607,6 +607,11 @@ def dataset_dir(c: RunConfig) -> Path:
 
 def _online_seed(seed: int, slot: int) -> int:
     return 500_000_000 + seed * 1_000_003 + slot
+
+
+def _online_key(seed: int, slot: int) -> int:
+    """The PRNG seed the student samples its actions with in student episode ``slot``."""
+    return seed * 104_729 + slot
 
 
 class _Recorder:

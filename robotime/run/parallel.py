@@ -28,7 +28,7 @@ from typing import Any, Protocol
 
 import jax
 
-from robotime.config import ConfigError, RunConfig
+from robotime.config import RunConfig
 from robotime.data.normalization import ObsNormalizer
 from robotime.processes import WorkerDied
 from robotime.run.actors import rollout
@@ -94,8 +94,6 @@ class ActorPool:
     def __init__(self, config: RunConfig, n: int) -> None:
         import ray
 
-        if n < 1:
-            raise ConfigError(f"an actor pool needs at least one actor, not {n}")
         self._ray, self._config, self._created = ray, config, 0
         self._actor_class = ray.remote(num_cpus=1, max_restarts=0)(SimulatorActor)
         self.deaths = 0
