@@ -198,6 +198,9 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
                 group.add_argument(flag, help=f"one of {', '.join(sorted(METHODS))} (default {f.default})")
             elif f.name == "beta":
                 group.add_argument(flag, type=float, help="teacher share of the prior mixture (default: the method's)")
+            elif f.name == "gripper_beta":
+                group.add_argument(flag, type=float, help="teacher share of a mixture of the gripper alone, drawn "
+                                                          "apart from the arm's (default: the whole action's)")
             elif f.name in ("critic_v_min", "critic_v_max"):
                 group.add_argument(flag, type=float, help="an end of the critic's return support (default: derived "
                                                           "from the task's reward range and the discount)")

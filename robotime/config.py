@@ -10,7 +10,7 @@ from typing import Any
 
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
-OPTIONAL_NUMBERS = ("beta", "critic_v_min", "critic_v_max")  # None: the method's beta, the derived support
+OPTIONAL_NUMBERS = ("beta", "gripper_beta", "critic_v_min", "critic_v_max")  # None: the method's, the derived support
 _KIND_WORDS = {int: "an integer", float: "a number", str: "a string", tuple: "a sequence of layer sizes"}
 
 
@@ -27,7 +27,7 @@ BEFORE_FIELD: dict[str, Any] = {
     "critic_v_min": 0.0, "critic_v_max": 100.0,
     "critic_atoms": 48,  # 51 before 2bbab6e (2026-12-14 19:31); no stored run is that old
     "warmup_updates": 0, "student_previous_action": "none", "td_next_action": "sampled",
-    "actors": 0, "publish_every": 100, "max_update_lag": 1000,
+    "actors": 0, "publish_every": 100, "max_update_lag": 1000, "gripper_beta": None,
 }
 
 
@@ -37,7 +37,7 @@ FIELD_GROUPS: dict[str, tuple[str, ...]] = {
     "the run": ("task", "triplet", "teacher", "method", "budget", "offline_fraction", "seed", "obs_mode",
                 "image_size"),
     "the learner": ("batch_size", "updates_per_step", "offline_updates", "warmup_updates", "offline_batch_fraction",
-                    "beta", "eta", "num_samples", "actor_lr", "student_previous_action", "hidden"),
+                    "beta", "gripper_beta", "eta", "num_samples", "actor_lr", "student_previous_action", "hidden"),
     "the critic": ("discount", "n_step", "critic_lr", "td_next_action", "critic_head", "critic_v_min", "critic_v_max",
                    "critic_atoms"),
     "MPO and R-MPO": ("mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std",
@@ -76,6 +76,12 @@ class RunConfig:
                       (0, the paper's setting: the student acts from its first update on)
     offline_batch_fraction  share of each batch drawn from D when D and B are mixed
     beta              prior mixture weight of the teacher (None: the method's default)
+    gripper_beta      None (the paper's): the gripper comes with its sample's arm from one
+                      mixture of whole actions; a number: the teacher's weight in a mixture
+                      of the gripper alone, drawn apart from the arm's (R-CRR's argmax
+                      gripper otherwise keeps the teacher's near-zero release probability
+                      where its critic prefers releasing; docs/findings.md, "The gripper's
+                      prior")
     eta               temperature of the exponential weights (KL-constrained methods,
                       MPO and R-MPO, learn theirs from the KL bound instead)
     student_previous_action  what of its previous action the student observes: "none"
@@ -149,6 +155,7 @@ class RunConfig:
     warmup_updates: int = 0
     offline_batch_fraction: float = 0.5
     beta: float | None = None
+    gripper_beta: float | None = None
     eta: float = 1.0
     num_samples: int = 20
     actor_lr: float = 3e-4
@@ -248,8 +255,9 @@ class RunConfig:
                      "mpo_init_alpha_std"):
             if getattr(self, name) <= 0:
                 raise bad(name, "KL bounds and initial multipliers must be positive")
-        if self.beta is not None and not 0.0 <= self.beta <= 1.0:
-            raise bad("beta", "the teacher's mixture weight must lie in [0, 1]")
+        for name in ("beta", "gripper_beta"):
+            if getattr(self, name) is not None and not 0.0 <= getattr(self, name) <= 1.0:
+                raise bad(name, "the teacher's mixture weight must lie in [0, 1]")
         if not 0.0 < self.offline_batch_fraction < 1.0:
             raise bad("offline_batch_fraction", "must lie in (0, 1) (the paper: 0.5)")
         try:
@@ -279,12 +287,14 @@ class RunConfig:
             raise bad("warmup_updates", "a warm-up trains on teacher episodes: use an offline fraction above 0")
 
     def method_row(self):
-        """The method-table row with this run's beta, eta and batch fraction."""
+        """The method-table row with this run's beta, gripper_beta, eta and batch fraction."""
         from robotime.agents.methods import get_method
 
         overrides = {"temperature": self.eta, "offline_batch_fraction": self.offline_batch_fraction}
         if self.beta is not None:
             overrides["beta"] = self.beta
+        if self.gripper_beta is not None:
+            overrides["gripper_beta"] = self.gripper_beta
         return get_method(self.method, **overrides)
 
     @property

@@ -92,6 +92,25 @@ def test_mixture_prior_draws_teacher_with_probability_beta(name, beta):
     np.testing.assert_array_equal(np.asarray(prior[..., :4] > 0), np.repeat(from_teacher[..., None], 4, -1))
 
 
+def test_gripper_beta_draws_the_gripper_apart_from_the_arm():
+    b, n = 200, 50
+    teacher, behaviour = _dist(0.5, 1e-3, b), _dist(-0.5, 1e-3, b)
+    teacher["gripper_logits"] = jnp.tile(jnp.array([[-30.0, 30.0]]), (b, 1))  # the teacher closes, the student opens
+    behaviour["gripper_logits"] = -teacher["gripper_logits"]
+    method = get_method("r-crr", gripper_beta=0.25)
+    prior = np.asarray(sample_prior(method, {"behaviour": behaviour, "teacher": teacher}, behaviour,
+                                    jax.random.PRNGKey(4), n))
+    arm_from_teacher, grip_from_teacher = prior[..., 0] > 0, prior[..., 4] == 1.0
+    assert abs(arm_from_teacher.mean() - 0.75) < 0.02 and abs(grip_from_teacher.mean() - 0.25) < 0.02
+    # independent draws: the gripper's share is the same whichever component the arm came from
+    assert abs(grip_from_teacher[arm_from_teacher].mean() - grip_from_teacher[~arm_from_teacher].mean()) < 0.04
+    assert METHODS["r-crr"].gripper_beta is None  # the paper's joint mixture stays the default
+    with pytest.raises(ValueError, match="gripper_beta must be in"):
+        get_method("r-crr", gripper_beta=1.5)
+    with pytest.raises(ValueError, match="teacher mixture"):
+        get_method("crr", gripper_beta=0.5)
+
+
 def test_teacher_prior_samples_stored_teacher():
     batch = {"teacher": _dist(0.3, 0.1, 500)}
     prior = sample_prior(METHODS["dagger"], batch, _dist(0.0, 1.0, 500), jax.random.PRNGKey(2), 20)

@@ -19,6 +19,12 @@ from a prior, on states from a data source. A row fixes
 - ``beta``: the teacher share of the prior mixture ``(1 - beta) prior + beta teacher``
   (Eqs. (prior_rcrr), (prior_rmpo)); each of the N samples comes from the teacher
   with probability beta;
+- ``gripper_beta``: None (the paper's: one mixture of whole actions), or the teacher share
+  of the gripper's own mixture: the prior is then the product of an arm mixture (weight
+  beta) and a gripper mixture (weight gripper_beta), the gripper of each sample drawn from
+  the teacher with probability gripper_beta, independently of its arm. The teacher's
+  gripper probability is then not what anchors the student's where the critic prefers
+  another (docs/findings.md, "The gripper's prior");
 - ``weight``: the rule of ``robotime.agents.objective`` ("one", "advantage",
   "softmax") with its fixed temperature ``eta`` and, for "advantage", ``max_weight``;
 - ``kl_constrained``: MPO's update instead (robotime.agents.mpo): "softmax" weights
@@ -109,6 +115,7 @@ class Method:
     prior: PriorKind
     weight: WeightRule
     beta: float = 0.0
+    gripper_beta: float | None = None
     temperature: float = 1.0
     max_weight: float = 20.0
     offline_batch_fraction: float = 0.5
@@ -126,7 +133,9 @@ class Method:
                 raise ValueError(f"method {self.name!r}: {field} must be one of {allowed}; got {value!r}")
         if not 0.0 <= self.beta <= 1.0:
             raise ValueError(f"method {self.name!r}: beta must be in [0, 1]; got {self.beta}")
-        if self.beta > 0.0 and self.prior not in ("behaviour", "current", "target"):
+        if self.gripper_beta is not None and not 0.0 <= self.gripper_beta <= 1.0:
+            raise ValueError(f"method {self.name!r}: gripper_beta must be in [0, 1]; got {self.gripper_beta}")
+        if self.mixes_teacher and self.prior not in ("behaviour", "current", "target"):
             raise ValueError(
                 f"method {self.name!r}: a teacher mixture (beta > 0) mixes into a 'behaviour', 'current' or "
                 f"'target' prior; got prior {self.prior!r}"
@@ -144,6 +153,11 @@ class Method:
             raise ValueError(f"method {self.name!r}: offline_batch_fraction must be in (0, 1)")
         if (self.data == "scheduled") != (self.schedule is not None):
             raise ValueError(f"method {self.name!r}: data 'scheduled' needs a schedule, and only it takes one")
+
+    @property
+    def mixes_teacher(self) -> bool:
+        """Whether the prior mixes in the teacher (beta > 0, or a gripper_beta > 0)."""
+        return self.beta > 0.0 or bool(self.gripper_beta)
 
     @property
     def needs_critic(self) -> bool:
@@ -172,7 +186,7 @@ class Method:
     @property
     def uses_teacher(self) -> bool:
         """Whether batches must carry the stored teacher distribution ``batch["teacher"]``."""
-        return self.prior == "teacher" or self.beta > 0.0
+        return self.prior == "teacher" or self.mixes_teacher
 
     @property
     def batch_keys(self) -> tuple[str, ...]:
@@ -212,7 +226,8 @@ def sample_prior(
     ``current`` / ``target``: the current and the target policy's (gradient-stopped)
     distributions at the batch states (``target`` only for a "target" prior).
     A mixture picks the component of each sample by a Bernoulli(beta) draw and samples
-    from the chosen component's parameters (one noise array serves both draws).
+    from the chosen component's parameters (one noise array serves both draws); with a
+    ``gripper_beta`` the gripper's component is a second, independent Bernoulli(gripper_beta).
     """
     if method.prior == "behaviour_actions":
         return batch["actions"][:, None, :]
@@ -220,13 +235,17 @@ def sample_prior(
             "target": target}[method.prior]
     if base is None:
         raise ValueError(f"method {method.name!r}: its {method.prior!r} prior was not given")
-    if method.beta == 0.0:
+    if not method.mixes_teacher:
         return sample_actions(base, rng, num_samples)
     teacher = batch["teacher"]
-    dims = ActionLayout.of(base).action_dims
-    noise = signed_uniform(rng, base["mean"].shape[:-1] + (num_samples, dims + 1))
+    layout = ActionLayout.of(base)
+    dims = layout.action_dims
+    own_gripper = method.gripper_beta is not None and layout.gripper
+    noise = signed_uniform(rng, base["mean"].shape[:-1] + (num_samples, dims + 1 + own_gripper))
     from_teacher = 0.5 * (noise[..., dims] + 1.0) < method.beta
-    mixed = {k: jnp.where(from_teacher[..., None], teacher[k][:, None], base[k][:, None]) for k in PARAM_KEYS}
+    gripper_from_teacher = 0.5 * (noise[..., -1] + 1.0) < method.gripper_beta if own_gripper else from_teacher
+    mixed = {k: jnp.where((gripper_from_teacher if k == "gripper_logits" else from_teacher)[..., None],
+                          teacher[k][:, None], base[k][:, None]) for k in PARAM_KEYS}
     return actions_from_noise(mixed, noise[..., :dims])
 
 
