@@ -78,9 +78,10 @@ class RunConfig:
     beta              prior mixture weight of the teacher (None: the method's default)
     gripper_beta      None (the paper's): the gripper comes with its sample's arm from one
                       mixture of whole actions; a number: the teacher's weight in a mixture
-                      of the gripper alone, drawn apart from the arm's (R-CRR's argmax
-                      gripper otherwise keeps the teacher's near-zero release probability
-                      where its critic prefers releasing; docs/findings.md, "The gripper's
+                      of the gripper alone, drawn apart from the arm's. Made to let R-CRR's
+                      argmax gripper leave the teacher's near-zero release probability
+                      where its critic prefers releasing; at 0.25 it costs every
+                      evaluation on ministack at 300 (docs/findings.md, "The gripper's
                       prior")
     eta               temperature of the exponential weights (KL-constrained methods,
                       MPO and R-MPO, learn theirs from the KL bound instead)

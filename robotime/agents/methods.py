@@ -22,9 +22,9 @@ from a prior, on states from a data source. A row fixes
 - ``gripper_beta``: None (the paper's: one mixture of whole actions), or the teacher share
   of the gripper's own mixture: the prior is then the product of an arm mixture (weight
   beta) and a gripper mixture (weight gripper_beta), the gripper of each sample drawn from
-  the teacher with probability gripper_beta, independently of its arm. The teacher's
-  gripper probability is then not what anchors the student's where the critic prefers
-  another (docs/findings.md, "The gripper's prior");
+  the teacher with probability gripper_beta, independently of its arm (less teacher in
+  the gripper's prior than in the arm's costs R-CRR on ministack; docs/findings.md, "The
+  gripper's prior");
 - ``weight``: the rule of ``robotime.agents.objective`` ("one", "advantage",
   "softmax") with its fixed temperature ``eta`` and, for "advantage", ``max_weight``;
 - ``kl_constrained``: MPO's update instead (robotime.agents.mpo): "softmax" weights
