@@ -405,7 +405,8 @@ class Run:
         result = {
             "method": m.name, **self._what_ran(),
             "obs_mode": c.obs_mode, "budget": c.budget, "offline_fraction": c.offline_fraction, "seed": c.seed,
-            "beta": m.beta, "gripper_beta": m.gripper_beta, "eta": c.eta, "final_success": final.success, "success_ci95": list(final.ci95),
+            "beta": m.beta, "gripper_beta": m.gripper_beta, "eta": c.eta,
+            "final_success": final.success, "success_ci95": list(final.ci95),
             "final_any_step_success": final.any_step_success, "eval_episodes": final.episodes,
             "final_sampled_success": sampled.success, "final_sampled_ci95": list(sampled.ci95),
             "teacher_success": teacher.success, "teacher_ci95": list(teacher.ci95),

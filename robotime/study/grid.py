@@ -22,8 +22,8 @@ from robotime.processes import WorkerDied, worker_pool
 from robotime.study.report import load_result, mean_and_spread
 
 SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "gripper_beta",
-             "updates_per_step", "batch_size", "num_samples", "n_step", "discount", "actor_lr", "critic_lr", "mpo_epsilon",
-             "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std", "warmup_updates",
+             "updates_per_step", "batch_size", "num_samples", "n_step", "discount", "actor_lr", "critic_lr",
+             "mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std", "warmup_updates",
              "offline_updates", "student_previous_action", "td_next_action")
 STUDY_FILE = "study.json"
 ENGINES = ("processes", "ray")  # what runs a study's points: a local process pool, or Ray tasks
