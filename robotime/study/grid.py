@@ -23,8 +23,8 @@ from robotime.study.report import load_result, mean_and_spread
 
 SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "gripper_beta",
              "updates_per_step", "batch_size", "num_samples", "n_step", "discount", "actor_lr", "critic_lr",
-             "mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std", "warmup_updates",
-             "offline_updates", "student_previous_action", "td_next_action")
+             "mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std",
+             "warmup_updates", "offline_updates", "student_previous_action", "td_next_action")
 STUDY_FILE = "study.json"
 ENGINES = ("processes", "ray")  # what runs a study's points: a local process pool, or Ray tasks
 # A method's share of teacher episodes when a study leaves --offline-fraction unset: all
