@@ -34,7 +34,7 @@ import numpy as np
 from robotime.agents.networks import expected_q
 from robotime.distributions import ActionDistribution, gripper_probs, mode
 from robotime.run.actors import rollout
-from robotime.run.evaluate import eval_seed
+from robotime.run.evaluate import episode_outcome, eval_seed
 from robotime.run.loop import load_trained
 
 WAIT_STEPS = 20
@@ -92,20 +92,19 @@ def measure(run_dir: Path, episodes: int, etas: list[float]) -> dict:
                "kept_steps": len(keep_dq), "kept_dq": _quantiles(keep_dq),
                "kept_share_dq_positive": float(np.mean(np.array(keep_dq) > 0)) if keep_dq else None}
 
+    def critic_gripper(eta: float):
+        """The mode arm with the gripper command maximising log pi(g | s) + Q(s, arm, g) / eta."""
+        def act(obs: dict) -> np.ndarray:
+            params, q = student(obs)
+            logp = np.asarray(jax.nn.log_softmax(params["gripper_logits"][0]))
+            g = float(np.argmax(logp + (q[0] / eta if eta > 0 else 0.0)))
+            return np.concatenate([np.clip(params["mean"][0], -1.0, 1.0), [g]]).astype(np.float32)
+        return act
+
     success = {}
     for eta in etas:
-        wins = 0
-        for e in range(episodes):
-            obs, _ = run.eval_env.reset(seed=eval_seed(run.config.seed, e))
-            done, info = False, {}
-            while not done:
-                params, q = student(obs)
-                logp = np.asarray(jax.nn.log_softmax(params["gripper_logits"][0]))
-                g = float(np.argmax(logp + (q[0] / eta if eta > 0 else 0.0)))
-                action = np.concatenate([np.clip(params["mean"][0], -1.0, 1.0), [g]]).astype(np.float32)
-                obs, _, terminated, truncated, info = run.eval_env.step(action)
-                done = terminated or truncated
-            wins += bool(info["success"])
+        wins = sum(episode_outcome(run.eval_env, critic_gripper(eta), eval_seed(run.config.seed, e))[0]
+                   for e in range(episodes))
         success[str(eta)] = wins / episodes
         print(f"eta_g {eta}: success {100 * wins / episodes:.0f} %", flush=True)
     return {"run": str(run_dir), "episodes": episodes, "ends": summary, "per_failure": ends,

@@ -137,7 +137,7 @@ class Method:
             raise ValueError(f"method {self.name!r}: gripper_beta must be in [0, 1]; got {self.gripper_beta}")
         if self.mixes_teacher and self.prior not in ("behaviour", "current", "target"):
             raise ValueError(
-                f"method {self.name!r}: a teacher mixture (beta > 0) mixes into a 'behaviour', 'current' or "
+                f"method {self.name!r}: a teacher mixture (beta or gripper_beta > 0) mixes into a 'behaviour', 'current' or "
                 f"'target' prior; got prior {self.prior!r}"
             )
         if self.kl_constrained and (self.weight != "softmax" or self.prior != "target"):
