@@ -23,9 +23,10 @@ TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval
 def local_ray():
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # the runs use it, and do not stop it
-    yield ray
-    ray.shutdown()
+    from robotime.ray_engine import ray_session
+
+    with ray_session(None, 2):  # robotime's loopback-only local Ray; the runs use it, and do not stop it
+        yield ray
 
 
 def config(tmp_path, **kw) -> RunConfig:
