@@ -1,5 +1,7 @@
 """R-CRR learner updates per second: state-based at batch 64 and 256, vision at batch 64,
-and, when d3rlpy is installed, d3rlpy 2.8.1's CRR on the same state input in the same run.
+and, when d3rlpy is installed, d3rlpy 2.8.1's CRR on the same state input in the same run;
+then, state-based at batch 256, k = 1, 4 and 10 updates fused into one compiled call
+(``Learner.update_many``, a scan over k batches), with one critic and with an ensemble of 10.
 
 Default networks (256 x 256 MLPs; two 64 x 64 cameras + proprio for vision), N = 20
 prior samples per state. Synthetic inputs have ministack's shapes: state = proprio (8),
@@ -32,6 +34,7 @@ compared.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -46,6 +49,7 @@ import numpy as np
 
 from d3rlpy_baseline import import_d3rlpy  # beside this script
 from robotime.agents import Learner, LearnerConfig
+from robotime.agents.networks import NetworkConfig
 
 CAMERA = (64, 64, 3)
 SPEC = {  # ministack's observation (robotime/tasks/ministack/env.py), less previous_action
@@ -143,6 +147,37 @@ def measure(keys: tuple[str, ...], batch_size: int, updates: int, repeats: int, 
         "compile_s": round(compile_s, 2),
     }
 
+
+FUSED = (1, 4, 10)  # gradient steps per compiled call
+ENSEMBLES = (1, 10)  # critics
+
+
+def measure_fused(keys: tuple[str, ...], batch_size: int, fused: int, ensemble: int, updates: int, repeats: int,
+                  config: LearnerConfig) -> dict:
+    """Updates per second of ``update_many`` over ``fused`` batches a call (``update`` for 1),
+    with a critic ensemble of ``ensemble`` members."""
+    config = dataclasses.replace(config, critic=dataclasses.replace(config.critic, ensemble=ensemble))
+    learner = Learner("r-crr", SPEC, config, obs_keys=keys)
+    state = learner.init(jax.random.PRNGKey(0))
+    batch = synthetic_batch(keys, batch_size)
+    calls = max(1, updates // fused)
+    if fused == 1:
+        step, inputs = learner.update, [(batch, rng) for rng in jax.random.split(jax.random.PRNGKey(1), calls)]
+    else:
+        stacked = jax.tree.map(lambda x: np.stack([x] * fused), batch)
+        step = learner.update_many
+        inputs = [(stacked, rngs) for rngs in jax.random.split(jax.random.PRNGKey(1), (calls, fused))]
+    state, _ = step(state, *inputs[0])  # compile
+    jax.block_until_ready(state)
+    rates = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for args in inputs:
+            state, metrics = step(state, *args)
+        jax.block_until_ready((state, metrics))
+        rates.append(calls * fused / (time.perf_counter() - t))
+    return {"batch": batch_size, "fused": fused, "ensemble": ensemble, "updates_per_s": float(np.median(rates)),
+            "repeats": [round(r, 2) for r in rates], "updates_per_repeat": calls * fused}
 
 
 def cpu_threads() -> int:
@@ -261,16 +296,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "learner_speed.json")
     args = parser.parse_args()
 
-    config = LearnerConfig()
+    config = LearnerConfig(network=NetworkConfig(critic_v_min=0.0, critic_v_max=100.0))
     result = {
         "method": "r-crr",
-        "num_action_samples": config.num_action_samples,
-        "num_next_action_samples": config.critic.num_next_action_samples,
+        "num_action_samples": config.num_samples,
+        "num_next_action_samples": config.critic.td_next_samples,
         "network": {
-            "hidden_sizes": config.network.hidden_sizes,
-            "critic_head_sizes": config.network.critic_head_sizes,
+            "hidden_sizes": config.network.hidden,
+            "critic_head_sizes": config.network.critic_head,
             "camera_channels": config.network.camera_channels,
-            "num_atoms": config.network.num_atoms,
+            "num_atoms": config.network.critic_atoms,
         },
         "machine": {
             "platform": platform.platform(),
@@ -291,6 +326,14 @@ def main() -> None:
             f"(best {case['updates_per_s_best']:.1f}; compile {case['compile_s']} s)",
             flush=True,
         )
+    result["fused"] = {}
+    for ensemble in ENSEMBLES:
+        for fused in FUSED:
+            name = f"state_b256_k{fused}_e{ensemble}"
+            updates = 40 if ensemble == 1 else 20
+            result["fused"][name] = case = measure_fused(STATE_KEYS, 256, fused, ensemble, updates, args.repeats,
+                                                         config)
+            print(f"{name:20s}: {case['updates_per_s']:8.1f} updates/s median", flush=True)
     result["machine"]["load_average_after"] = os.getloadavg()
     d3rlpy, reason = import_d3rlpy()
     if d3rlpy is None:

@@ -36,7 +36,7 @@ import optax
 from learner_speed import SPEC, STATE_KEYS, matmul_gflops, synthetic_batch  # beside this script
 from robotime.agents import Learner, LearnerConfig
 from robotime.agents import critic as critic_lib
-from robotime.agents.networks import Critic, expected_q, sample_actions
+from robotime.agents.networks import Critic, NetworkConfig, expected_q, sample_actions
 
 
 def gflop(fn: Callable, *args: Any) -> float:
@@ -64,15 +64,15 @@ def main() -> None:
     parser.add_argument("--cores", type=int, default=1, help="CPU cores to pin this process to")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "update_breakdown.json")
     args = parser.parse_args()
-    config = LearnerConfig()
+    config = LearnerConfig(network=NetworkConfig(critic_v_min=0.0, critic_v_max=100.0))
     learner = Learner("r-crr", SPEC, config, obs_keys=STATE_KEYS)
     batch = synthetic_batch(STATE_KEYS, args.batch)
     state = learner.init(jax.random.PRNGKey(0))
     key = jax.random.PRNGKey(1)
     actor, critic = learner.actor, learner.critic
     features = critic.apply(state.critic_params, batch["obs"], method=Critic.encode)
-    prior = sample_actions(batch["teacher"], key, config.num_action_samples)
-    next_actions = sample_actions(batch["teacher"], key, config.critic.num_next_action_samples)
+    prior = sample_actions(batch["teacher"], key, config.num_samples)
+    next_actions = sample_actions(batch["teacher"], key, config.critic.td_next_samples)
     next_probs = critic_lib.mixture_probs(critic.apply(state.target_critic_params, batch["next_obs"], next_actions))
     def adam_step(grads: Any, opt_state: Any, params: Any) -> Any:
         updates, _ = learner._critic_opt.update(grads, opt_state, params)
@@ -96,7 +96,7 @@ def main() -> None:
             lambda logits, probs: jnp.mean(critic_lib.categorical_td_loss(
                 learner.atoms, logits, batch["returns"], batch["bootstrap_discount"], probs)),
             jnp.zeros_like(next_probs), next_probs),
-        "drawing N prior samples": (lambda d, k: sample_actions(d, k, config.num_action_samples),
+        "drawing N prior samples": (lambda d, k: sample_actions(d, k, config.num_samples),
                                     batch["teacher"], key),
         "Adam step on the critic": (adam_step, state.critic_params, state.critic_opt_state, state.critic_params),
     }
@@ -107,8 +107,8 @@ def main() -> None:
     achieved = gflops["whole update"] / (results["whole update"] / 1e3)
     calibration = matmul_gflops()
     print(f"whole update: {achieved:.1f} GFLOP/s; a 5120 x 256 x 256 matmul here: {calibration:.1f} GFLOP/s")
-    record = {"batch": args.batch, "cores": args.cores, "num_action_samples": config.num_action_samples,
-              "num_next_action_samples": config.critic.num_next_action_samples, "ms": results, "gflop": gflops,
+    record = {"batch": args.batch, "cores": args.cores, "num_action_samples": config.num_samples,
+              "num_next_action_samples": config.critic.td_next_samples, "ms": results, "gflop": gflops,
               "whole_update_gflops_per_s": achieved, "matmul_gflops": calibration,
               "load_average": os.getloadavg(), "jax": jax.__version__}
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -28,6 +28,7 @@ import numpy as np
 
 from learner_speed import SPEC, STATE_KEYS, matmul_gflops, synthetic_batch  # beside this script
 from robotime.agents import Learner, LearnerConfig
+from robotime.agents.networks import NetworkConfig
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "default": {},
@@ -49,7 +50,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "xla_options.json")
     args = parser.parse_args()
 
-    learner = Learner("r-crr", SPEC, LearnerConfig(), obs_keys=STATE_KEYS)
+    learner = Learner("r-crr", SPEC, LearnerConfig(network=NetworkConfig(critic_v_min=0.0, critic_v_max=100.0)), obs_keys=STATE_KEYS)
     state0 = learner.init(jax.random.PRNGKey(0))
     batch = synthetic_batch(STATE_KEYS, args.batch)
     rng = jax.random.PRNGKey(1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import errno
 import json
 import os
@@ -88,7 +89,8 @@ def _teacher_eval(args: argparse.Namespace) -> int:
 
     triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
     sampled_seed = args.seed if args.sampled else None
-    acting = "sampled" if args.sampled else ("mode" if args.gripper == "argmax" else f"mode, {args.gripper} gripper")
+    acting = "sampled" if args.sampled else ("mode controller" if args.gripper == "argmax" else
+                                             f"{args.gripper} controller (mode arm, {args.gripper} gripper)")
     per_triplet = teacher_table(partial(teacher_policy, args.task, args.teacher, sampled_seed=sampled_seed,
                                         gripper=args.gripper),
                                 triplets, args.episodes, args.seed, args.workers, f"{args.teacher}, {acting}",
@@ -177,45 +179,46 @@ def _export_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _boolean(text: str) -> bool:
+    """``--mpo-per-dimension false``: true/false, yes/no or 1/0."""
+    words = {"true": True, "yes": True, "1": True, "false": False, "no": False, "0": False}
+    if text.lower() not in words:
+        raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
+    return words[text.lower()]
+
+
+def setting_type(name: str) -> Callable[[str], Any]:
+    """How a setting's value is read from the command line."""
+    from robotime.config import setting_kind
+
+    return {tuple: _layer_sizes, bool: _boolean}.get(setting_kind(name), setting_kind(name))
+
+
 def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
-    """One option per RunConfig field (``--offline-fraction`` for ``offline_fraction``)."""
-    import dataclasses
+    """One option per setting (``--offline-fraction`` for ``offline_fraction``), in a
+    section per part, each explained by its field's documentation."""
+    from robotime.config import SETTING_FIELDS, setting_groups
 
-    from robotime.config import FIELD_GROUPS, RunConfig
-
-    fields = {f.name: f for f in dataclasses.fields(RunConfig)}
-    for title, names in FIELD_GROUPS.items():
+    for title, names in setting_groups().items():
         group = p.add_argument_group(title)
-        for f in (fields[n] for n in names if n not in skip):
-            flag = "--" + f.name.replace("_", "-")
-            if f.name in ("hidden", "critic_head"):
-                group.add_argument(flag, type=_layer_sizes, help="layer sizes, e.g. 256,256")
-            elif f.name == "teacher":
-                group.add_argument(flag, help=TEACHER_HELP)
-            elif f.name == "method":
+        for name in (n for n in names if n not in skip):
+            f = SETTING_FIELDS[name]
+            doc = TEACHER_HELP if name == "teacher" else f.metadata["doc"]
+            if name == "method":
                 from robotime.agents.methods import METHODS
 
-                group.add_argument(flag, help=f"one of {', '.join(sorted(METHODS))} (default {f.default})")
-            elif f.name == "beta":
-                group.add_argument(flag, type=float, help="teacher share of the prior mixture (default: the method's)")
-            elif f.name == "gripper_beta":
-                group.add_argument(flag, type=float, help="teacher share of a mixture of the gripper alone, drawn "
-                                                          "apart from the arm's (default: the whole action's)")
-            elif f.name in ("critic_v_min", "critic_v_max"):
-                group.add_argument(flag, type=float, help="an end of the critic's return support (default: derived "
-                                                          "from the task's reward range and the discount)")
-            else:
-                group.add_argument(flag, type=type(f.default), help=f"default {f.default}")
+                doc += f": {', '.join(sorted(METHODS))}"
+            default = ",".join(map(str, f.default)) if isinstance(f.default, tuple) else f.default
+            group.add_argument("--" + name.replace("_", "-"), dest=name, type=setting_type(name),
+                               choices=f.metadata.get("choices"), metavar=name.upper(),
+                               help=f"{doc} (default {default})".replace("%", "%%"))
 
 
 def _given_config_fields(args: argparse.Namespace) -> dict:
-    """The RunConfig fields given on the command line."""
-    import dataclasses
+    """The settings given on the command line."""
+    from robotime.config import SETTINGS
 
-    from robotime.config import RunConfig
-
-    return {f.name: getattr(args, f.name) for f in dataclasses.fields(RunConfig)
-            if getattr(args, f.name, None) is not None}
+    return {name: getattr(args, name) for name in SETTINGS if getattr(args, name, None) is not None}
 
 
 def _run_config(args: argparse.Namespace):
@@ -229,35 +232,45 @@ def _train(args: argparse.Namespace) -> int:
 
     config = _run_config(args)
     result = train(config, args.out, show_progress=not args.quiet, ray_address=args.ray_address)
-    lo, hi = result["success_ci95"]
-    switch = (f" (with the switch gripper {100 * result['final_switch_success']:.1f} vs "
-              f"{100 * result['teacher_switch_success']:.1f} %)" if "final_switch_success" in result else "")
-    print(f"{result['method']}: success {100 * result['final_success']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f}) "
-          f"vs teacher {100 * result['teacher_success']:.1f} %{switch}; {result['episodes_used']} episodes "
-          f"({result['offline_episodes']} teacher, {result['online_episodes']} student), "
-          f"{result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s; results in {args.out}")
+    print(result_line(result, args.out))
     return 0
 
 
+def result_line(result: dict, out: str) -> str:
+    """A run's result in one line: the deployed controller's success beside the teacher's
+    under it, then the other ways the same student acts."""
+    lo, hi = result["success_ci95"]
+    others = ", ".join(f"{name} {100 * result[f'final_{name}_success']:.1f} vs {100 * result[f'teacher_{name}_success']:.1f} %"
+                       for name in ("mode", "switch") if name != result["deployed"] and f"final_{name}_success" in result)
+    others += ("; " if others else "") + f"sampled {100 * result['final_sampled_success']:.1f} %"
+    return (f"{result['method']}: success {100 * result['final_success']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f}) "
+            f"vs teacher {100 * result['teacher_success']:.1f} %, both by the {result['deployed']} controller ({others}); "
+            f"{result['episodes_used']} episodes ({result['offline_episodes']} teacher, {result['online_episodes']} "
+            f"student), {result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s; results in {out}")
+
+
 def _study(args: argparse.Namespace) -> int:
-    from robotime.config import RunConfig
+    from robotime.config import setting_kind
     from robotime.study.grid import SWEEPABLE, make_grid, run_points, write_report
 
     args.sweep = args.sweep.replace("-", "_")
     if args.sweep not in SWEEPABLE:
-        raise ValueError(f"--sweep must be one of {SWEEPABLE}; got {args.sweep!r}")
-    default = getattr(RunConfig(), args.sweep)
-    kind = float if default is None else type(default)  # OPTIONAL_NUMBERS default to None
+        close = difflib.get_close_matches(args.sweep, SWEEPABLE, 1)
+        raise ValueError(f"--sweep must name a setting of 'robotime train --help' (not the method, the seed or layer "
+                         f"sizes); got {args.sweep!r}" + (f": did you mean {close[0]}?" if close else ""))
+    read = setting_type(args.sweep)
     try:
-        values = [kind(v) for v in args.values]
-    except ValueError:
-        raise ValueError(f"--values: {args.sweep} takes {kind.__name__} values; got {args.values}") from None
+        values = [read(v) for v in args.values]
+    except (ValueError, argparse.ArgumentTypeError):
+        raise ValueError(f"--values: {args.sweep} takes {setting_kind(args.sweep).__name__} values; got "
+                         f"{args.values}") from None
     points = make_grid(_given_config_fields(args), args.methods, args.sweep, values, args.seeds, args.out)
     done = iter(range(1, len(points) + 1))
 
     def show(point, r: dict) -> None:
         print(f"[{next(done)}/{len(points)} new] {r['method']} {args.sweep}={getattr(point.config, args.sweep)} "
-              f"seed {r['seed']}: success {100 * r['final_success']:.1f} % (teacher {100 * r['teacher_success']:.1f} %), "
+              f"seed {r['seed']}: success {100 * r['final_success']:.1f} % (teacher {100 * r['teacher_success']:.1f} %, "
+              f"{r['deployed']} controller), "
               f"{r['wall_seconds']:.0f} s", flush=True)
 
     engine = "ray" if args.ray or args.ray_address else "processes"
@@ -293,14 +306,16 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     for run in args.runs:
         r = add_switch_evaluation(run)
-        print(f"{run}: mode {100 * r['final_success']:.1f} %, switch gripper {100 * r['final_switch_success']:.1f} % "
-              f"(teacher {100 * r['teacher_success']:.1f} %, switch gripper {100 * r['teacher_switch_success']:.1f} %)",
-              flush=True)
+        print(f"{run}: success {100 * r['final_success']:.1f} % vs teacher {100 * r['teacher_success']:.1f} %, both by the "
+              f"{r['deployed']} controller (mode {100 * r['final_mode_success']:.1f} vs "
+              f"{100 * r['teacher_mode_success']:.1f} %)", flush=True)
     return 0
 
 
 def _upgrade_config(args: argparse.Namespace) -> int:
     from robotime.config import upgrade_config_file
+    from robotime.run.results import upgrade_result
+    from robotime.tasks.registry import TASKS
 
     files = [f for p in map(Path, args.paths) for f in (sorted(p.rglob("config.json")) if p.is_dir() else [p])]
     if not files:
@@ -308,6 +323,18 @@ def _upgrade_config(args: argparse.Namespace) -> int:
     for f in files:
         added = upgrade_config_file(f)
         print(f"{f}: " + (", ".join(f"{k}={v!r}" for k, v in added.items()) if added else "nothing missing"), flush=True)
+        path = f.with_name("result.json")
+        if path.exists():
+            result = json.loads(path.read_text())
+            gripper = result.get("task") in TASKS  # the built-in tasks have a gripper; a user's env's runs say
+            upgraded = upgrade_result(result, gripper)
+            if upgraded is not result:
+                tmp = path.with_name(path.name + ".tmp")
+                tmp.write_text(json.dumps(upgraded, indent=2))
+                tmp.replace(path)
+                unseen = (f"; its switch controller was never evaluated: 'robotime evaluate {f.parent}' adds it"
+                          if gripper and upgraded["deployed"] == "mode" else "")
+                print(f"{path}: success is the {upgraded['deployed']} controller's{unseen}", flush=True)
     return 0
 
 
@@ -320,7 +347,6 @@ def _demo(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from robotime.gripper import GRIPPER_RULES
-    from robotime.study.grid import SWEEPABLE
 
     parser = argparse.ArgumentParser(prog="robotime", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -342,7 +368,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_demo)
 
     p = sub.add_parser("study", help="a grid of runs over methods, one swept setting and seeds (resumes)")
-    p.add_argument("--sweep", required=True, help=f"the swept RunConfig field, one of: {', '.join(SWEEPABLE)}")
+    p.add_argument("--sweep", required=True, help="the swept setting: any of the settings below but the method, the "
+                                                  "seed and layer sizes")
     p.add_argument("--values", nargs="+", required=True, help="the swept values")
     p.add_argument("--methods", nargs="+", required=True)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -369,13 +396,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_audit)
 
-    p = sub.add_parser("evaluate", help="add the switch-gripper evaluation of student and teacher to finished "
-                                        "runs made before it existed (their result.json)")
+    p = sub.add_parser("evaluate", help="bring the result.json of finished runs of an older robotime to today's "
+                                        "format, evaluating student and teacher with the switch rule where they lack it")
     p.add_argument("runs", nargs="+", help="finished run directories")
     p.set_defaults(func=_evaluate)
 
-    p = sub.add_parser("upgrade-config", help="rewrite run configs written by an older robotime in today's format, "
-                                              "each missing field set to what runs did before it existed")
+    p = sub.add_parser("upgrade-config", help="rewrite run configs (and their results) written by an older robotime in "
+                                              "today's format, each missing setting set to what runs did before it "
+                                              "existed, each result's success the deployed controller's")
     p.add_argument("paths", nargs="+", help="config.json files, or directories to search for them (runs, studies)")
     p.set_defaults(func=_upgrade_config)
 
@@ -384,8 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--teacher", required=True, help=TEACHER_HELP)
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--sampled", action="store_true", help="act with sampled actions instead of the mode")
-    p.add_argument("--gripper", choices=GRIPPER_RULES, default="argmax",
-                   help="the mode's gripper rule: argmax (the paper's) or switch (robotime.gripper)")
+    p.add_argument("--gripper", choices=GRIPPER_RULES, default="switch",
+                   help="the gripper rule of the deterministic controller: switch (the deployed controller's, "
+                        "robotime.gripper) or argmax (the paper's mode)")
     p.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
     p.add_argument("--json", help="write the results to this JSON file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -1,55 +1,39 @@
-"""RunConfig: everything one budgeted training run needs, validated at construction."""
+"""RunConfig: one budgeted training run, composed of its parts.
+
+The parts are plain frozen dataclasses, each owning its settings, their defaults and
+their checks: ``RunSpec`` (what is run: task, teacher, method, budget, split, seed),
+``TrainingConfig`` (how the learner is fed), ``LearnerConfig`` with its ``network``,
+``critic`` and ``mpo`` parts (robotime.agents), ``ActingConfig`` (actors while learning)
+and ``EvaluationConfig`` (evaluation and bookkeeping). A setting's name is unique across
+the parts, so the parts read as one flat set of names: ``RunConfig(budget=300, beta=0.5)``,
+``config.budget``, ``robotime train --budget 300``, ``study --sweep beta`` and the flat
+``config.json`` files of format 2 all use them. A new setting is one ``setting(...)``
+field in one part.
+
+The names of tasks, triplets and teachers are checked against their registries where a
+run is built (``robotime.run.names``), not here; the method's name is checked here, since
+the method table decides which parts a run uses and how its budget may be split.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
+from robotime.agents.critic import CriticConfig
+from robotime.agents.learner import LearnerConfig
+from robotime.agents.methods import METHODS, Method, get_method
+from robotime.agents.mpo import MpoConfig
+from robotime.settings import ConfigError, bad, check_choices, setting, setting_fields
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
-OPTIONAL_NUMBERS = ("beta", "gripper_beta", "critic_v_min", "critic_v_max")  # None: the method's, the derived support
-_KIND_WORDS = {int: "an integer", float: "a number", str: "a string", tuple: "a sequence of layer sizes"}
+CONFIG_FORMAT = 3  # 1: flat, before files carried a "format"; 2: flat; 3: one object per part
 
-
-CONFIG_FORMAT = 2  # format 1: the config.json files written before they carried a "format"
-
-# What a run did before each field existed, as that field's value, for the config.json files
-# written without it (robotime upgrade-config); every field added from now on needs an entry.
-# It is the field's default except where the default is not what ran before: MPO's std bound
-# and its initial multiplier were fixed at 1e-6 and 1000 before they became settings (444a051).
-BEFORE_FIELD: dict[str, Any] = {
-    "mpo_epsilon": 0.1, "mpo_epsilon_std": 1e-6, "mpo_init_alpha_std": 1000.0,
-    "mpo_epsilon_mean": 0.0025, "mpo_epsilon_gripper": 0.0025,
-    "critic_head": (128,),  # (256,) before 4edaba7 (2026-12-14 19:37); no stored run is that old
-    "critic_v_min": 0.0, "critic_v_max": 100.0,
-    "critic_atoms": 48,  # 51 before 2bbab6e (2026-12-14 19:31); no stored run is that old
-    "warmup_updates": 0, "student_previous_action": "none", "td_next_action": "sampled",
-    "actors": 0, "publish_every": 100, "max_update_lag": 1000, "gripper_beta": None,
-}
-
-
-# RunConfig's fields by what they set, in their order there: the sections of its docstring
-# and of `robotime train --help`.
-FIELD_GROUPS: dict[str, tuple[str, ...]] = {
-    "the run": ("task", "triplet", "teacher", "method", "budget", "offline_fraction", "seed", "obs_mode",
-                "image_size"),
-    "the learner": ("batch_size", "updates_per_step", "offline_updates", "warmup_updates", "offline_batch_fraction",
-                    "beta", "gripper_beta", "eta", "num_samples", "actor_lr", "student_previous_action", "hidden"),
-    "the critic": ("discount", "n_step", "critic_lr", "td_next_action", "critic_head", "critic_v_min", "critic_v_max",
-                   "critic_atoms"),
-    "MPO and R-MPO": ("mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std",
-                      "mpo_init_alpha_std"),
-    "acting while learning": ("actors", "publish_every", "max_update_lag"),
-    "evaluation and bookkeeping": ("eval_every", "offline_eval_every", "eval_episodes_during", "eval_episodes",
-                                   "checkpoint_every", "dataset_cache"),
-}
-
-
-class ConfigError(ValueError):
-    """A run configuration that cannot work; the message names the field and the fix."""
+__all__ = ["ConfigError", "RunConfig", "TrainingDiverged", "SETTINGS", "BEFORE_FIELD"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -57,246 +41,32 @@ class TrainingDiverged(RuntimeError):
 
 
 @dataclass(frozen=True)
-class RunConfig:
-    """One run of one method on one task/triplet/teacher under a budget of episodes. The
-    fields come in the groups of ``FIELD_GROUPS`` (the sections of ``robotime train --help``).
+class RunSpec:
+    """What is run: one method on one task/triplet/teacher under a budget of episodes."""
 
-    The run
-    teacher           a teacher name (mastery, generalization; on ministack also the learned
-                      generalist) or the path of a policy file or trained run directory
-    budget            N: episodes of robot time, offline (teacher) and online (student)
-    offline_fraction  p: n_offline = round(p·N) teacher episodes, the rest online
-
-    The learner
-    updates_per_step  gradient steps per environment step of the student (paper: 0.2)
-    offline_updates   gradient steps of offline-only methods (BC, CRR) and of AWAC's
-                      offline phase (the paper: 1M for offline methods, 500k for AWAC)
-    warmup_updates    gradient steps on the teacher episodes D alone before the first
-                      student episode, for the online methods that learn from D and B
-                      (0, the paper's setting: the student acts from its first update on)
-    offline_batch_fraction  share of each batch drawn from D when D and B are mixed
-    beta              prior mixture weight of the teacher (None: the method's default)
-    gripper_beta      None (the paper's): the gripper comes with its sample's arm from one
-                      mixture of whole actions; a number: the teacher's weight in a mixture
-                      of the gripper alone, drawn apart from the arm's. Made to let R-CRR's
-                      argmax gripper leave the teacher's near-zero release probability
-                      where its critic prefers releasing; at 0.25 it costs every
-                      evaluation on ministack at 300 (docs/findings.md, "The gripper's
-                      prior")
-    eta               temperature of the exponential weights (KL-constrained methods,
-                      MPO and R-MPO, learn theirs from the KL bound instead)
-    student_previous_action  what of its previous action the student observes: "none"
-                      (against the copycat problem: a student imitating a smooth teacher
-                      learns to repeat its last action), "gripper" (only its last component,
-                      the gripper command, which the teacher's close decision reads), "all"
-                      (the whole vector)
-    hidden            layer sizes of each network's observation MLP
-
-    The critic
-    n_step            the TD target bootstraps after this many steps of the stored episode,
-                      with no off-policy correction: 5 (the paper's) for a reward only at
-                      success; 1 for a reward at every step (on Reacher-v5, MPO ends at -9.9
-                      with 5 and -6.5 with 1; docs/results.md, "Checked against a peer")
-    td_next_action    the next action of the critic's TD target: "sampled" from the policy (the
-                      paper's; the critic values the sampled policy) or its "mode" (the
-                      critic values the deterministic policy that is evaluated; CRR's
-                      advantage baseline is then Q at the mode)
-    critic_head       layer sizes of the critic's action-dependent head, after the
-                      observation MLP (the action enters at its first layer)
-    critic_v_min, critic_v_max, critic_atoms  the critic's categorical support: atoms
-                      evenly spaced over [v_min, v_max]. Returns outside it are clipped to its
-                      ends; the share of TD-target mass clipped is logged (``td_clipped``), with
-                      a warning above 1 %. An end left None is derived from the environment's
-                      ``reward_range`` and the discount (``agents.critic.return_support``):
-                      [0, 100] for robotime's tasks, whose rewards lie in [0, 1], at 0.99.
-
-    MPO and R-MPO
-    mpo_epsilon       KL bound of the E-step (DeepMind's default 0.1)
-    mpo_epsilon_mean  per-dimension KL bound of the arm mean's trust region to the target
-                      policy (DeepMind's default 0.0025)
-    mpo_epsilon_gripper  KL bound of the gripper's trust region (0.0025)
-    mpo_epsilon_std   per-dimension KL bound of the std's trust region to the target policy
-                      (DeepMind's default 1e-6; see below)
-    mpo_init_alpha_std  initial Lagrange multiplier of that bound (DeepMind's default 1000).
-                      The multiplier learns by Adam at the dual learning rate 1e-2, so it
-                      falls by about 0.01 per update: from 1000 it is still above 850 after
-                      15,000 updates and pins the std at its initial 0.5 whatever the bound.
-                      DeepMind's values are made for runs of 10^6 updates. With 10 and 1e-3
-                      the std follows the E-step: in R-MPO on ministack it fell from 0.5 to
-                      0.29 in 15,000 updates (0.35 with 1e-4).
-
-    Acting while learning
-    actors            student episodes come from this many Ray actors (simulators) while the
-                      learner trains (robotime/run/parallel.py); 0: the serial loop, an
-                      episode and then the gradient steps it is owed
-    publish_every     with actors, the learner publishes its policy every this many
-                      gradient steps; an actor starts each episode with the newest
-    max_update_lag    with actors, no new episode starts while the learner owes more than
-                      this many gradient steps (it never runs ahead of the episodes it has)
-
-    Evaluation and bookkeeping
-    eval_every        evaluate every this many episodes used (and every
-                      ``offline_eval_every`` gradient steps for offline-only methods)
-    """
-
-    # the run
-    task: str = "ministack"
-    triplet: str = "1"
-    teacher: str = "generalization"
-    method: str = "r-crr"
-    budget: int = 300
-    offline_fraction: float = 0.5
-    seed: int = 0
-    obs_mode: str = "state"
-    image_size: int = 64
-    # the learner
-    batch_size: int = 64
-    updates_per_step: float = 1.0
-    offline_updates: int = 20_000
-    warmup_updates: int = 0
-    offline_batch_fraction: float = 0.5
-    beta: float | None = None
-    gripper_beta: float | None = None
-    eta: float = 1.0
-    num_samples: int = 20
-    actor_lr: float = 3e-4
-    student_previous_action: str = "none"
-    hidden: tuple[int, ...] = (256, 256)
-    # the critic
-    discount: float = 0.99
-    n_step: int = 5
-    critic_lr: float = 3e-4
-    td_next_action: str = "sampled"
-    critic_head: tuple[int, ...] = (128,)
-    critic_v_min: float | None = None
-    critic_v_max: float | None = None
-    critic_atoms: int = 48
-    # MPO and R-MPO
-    mpo_epsilon: float = 0.1
-    mpo_epsilon_mean: float = 0.0025
-    mpo_epsilon_gripper: float = 0.0025
-    mpo_epsilon_std: float = 1e-3
-    mpo_init_alpha_std: float = 10.0
-    # acting while learning
-    actors: int = 0
-    publish_every: int = 100
-    max_update_lag: int = 1000
-    # evaluation and bookkeeping
-    eval_every: int = 50
-    offline_eval_every: int = 5_000
-    eval_episodes_during: int = 20
-    eval_episodes: int = 100
-    checkpoint_every: int = 10
-    dataset_cache: str = field(default="runs/.datasets")
+    task: str = setting("ministack", "the task (ministack, rgb-stacking)")
+    triplet: str = setting("1", "the object triplet (1-5, train, heldout)")
+    teacher: str = setting("generalization", "a teacher name (mastery, generalization; on ministack also the "
+                                             "learned generalist) or the path of a policy file or run directory")
+    method: str = setting("r-crr", "the method, a row of the method table")
+    budget: int = setting(300, "N: episodes of robot time, offline (teacher) and online (student)")
+    offline_fraction: float = setting(0.5, "p: round(p N) teacher episodes, the rest the student's")
+    seed: int = setting(0, "seed of the run's teacher data, networks and episodes")
+    obs_mode: str = setting("state", "what the student observes: 'state' or 'vision' (cameras + proprioception)",
+                            ("state", "vision"))
+    image_size: int = setting(64, "camera images are this many pixels square (vision)")
 
     def __post_init__(self) -> None:
-        from robotime.agents.critic import NEXT_ACTIONS
-        from robotime.agents.methods import METHODS
-        from robotime.tasks.registry import TASKS, triplet_names
-        from robotime.teachers.registry import check_teacher_name
-
-        def bad(name: str, why: str) -> ConfigError:
-            return ConfigError(f"RunConfig.{name}={getattr(self, name)!r}: {why}")
-
         object.__setattr__(self, "triplet", str(self.triplet))
-        for f in dataclasses.fields(self):  # e.g. budget="4" from a hand-written dict: say so, not '<' errors
-            value = getattr(self, f.name)
-            kind = float if f.name in OPTIONAL_NUMBERS else type(f.default)
-            if value is None and f.name in OPTIONAL_NUMBERS:
-                continue
-            if kind in (int, float):
-                fits = isinstance(value, (int, float)) and not isinstance(value, bool) and (
-                    kind is float or float(value).is_integer())
-            else:
-                fits = isinstance(value, str) == (kind is str)
-            if not fits:
-                raise bad(f.name, f"must be {_KIND_WORDS[kind]}, not {type(value).__name__}")
-        for name in ("hidden", "critic_head"):
-            object.__setattr__(self, name, tuple(getattr(self, name)))
-            if not getattr(self, name) or min(getattr(self, name)) < 1:
-                raise bad(name, "layer sizes: at least one, each a positive integer")
-        if self.task not in TASKS:
-            raise bad("task", f"unknown task; choose one of {TASKS}")
-        if self.triplet not in triplet_names(self.task):
-            raise bad("triplet", f"choose one of {triplet_names(self.task)}")
-        try:
-            check_teacher_name(self.task, self.teacher)
-        except ValueError as err:
-            raise bad("teacher", str(err)) from None
+        check_choices(self)
         if self.method not in METHODS:
-            raise bad("method", f"unknown method; choose one of {sorted(METHODS)}")
-        if self.obs_mode not in ("state", "vision"):
-            raise bad("obs_mode", "the student observes 'state' or 'vision' (cameras + proprioception)")
-        if self.student_previous_action not in STUDENT_PREVIOUS_ACTION:
-            raise bad("student_previous_action", f"choose one of {STUDENT_PREVIOUS_ACTION}")
-        if self.td_next_action not in NEXT_ACTIONS:
-            raise bad("td_next_action", f"choose one of {NEXT_ACTIONS}")
+            raise bad(self, "method", f"unknown method; choose one of {sorted(METHODS)}")
         if self.budget < 1:
-            raise bad("budget", "the budget is a number of episodes, at least 1")
+            raise bad(self, "budget", "the budget is a number of episodes, at least 1")
         if not 0.0 <= self.offline_fraction <= 1.0:
-            raise bad("offline_fraction", "must lie in [0, 1]")
-        for name in ("batch_size", "num_samples", "n_step", "eval_every", "eval_episodes", "checkpoint_every",
-                     "offline_eval_every", "publish_every"):
-            if getattr(self, name) < 1:
-                raise bad(name, "must be a positive integer")
-        for name in ("actors", "max_update_lag"):
-            if getattr(self, name) < 0:
-                raise bad(name, "must be 0 or a positive integer")
-        if self.updates_per_step <= 0:
-            raise bad("updates_per_step", "must be positive (the paper uses 0.2: 1 gradient step per 5 actor steps)")
-        if not 0.0 < self.discount < 1.0:
-            raise bad("discount", "must lie in (0, 1)")
-        if self.eta <= 0:
-            raise bad("eta", "the temperature must be positive")
-        if None not in (self.critic_v_min, self.critic_v_max) and not self.critic_v_max > self.critic_v_min:
-            raise bad("critic_v_max", f"the critic's support must be an interval: above critic_v_min={self.critic_v_min}")
-        if self.critic_atoms < 2:
-            raise bad("critic_atoms", "the critic's support needs at least 2 atoms")
-        for name in ("mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std",
-                     "mpo_init_alpha_std"):
-            if getattr(self, name) <= 0:
-                raise bad(name, "KL bounds and initial multipliers must be positive")
-        for name in ("beta", "gripper_beta"):
-            if getattr(self, name) is not None and not 0.0 <= getattr(self, name) <= 1.0:
-                raise bad(name, "the teacher's mixture weight must lie in [0, 1]")
-        if not 0.0 < self.offline_batch_fraction < 1.0:
-            raise bad("offline_batch_fraction", "must lie in (0, 1) (the paper: 0.5)")
-        try:
-            method = self.method_row()
-        except ValueError as err:
-            raise ConfigError(f"RunConfig: {err}") from err
-        if method.data == "D" and self.n_online:
-            raise bad("offline_fraction", f"{self.method} learns from teacher episodes only: use an offline fraction of 1")
-        if method.data == "B" and self.n_offline:
-            raise bad("offline_fraction", f"{self.method} learns from student episodes only: use an offline fraction of 0")
-        if method.data in ("D", "scheduled") and self.n_offline == 0:
-            raise bad("offline_fraction", f"{self.method} needs teacher episodes: use a fraction above 0")
-        if method.data == "D+B" and self.n_offline == 0:
-            raise bad("offline_fraction", f"{self.method} learns from teacher and student episodes, but a budget of "
-                                          f"{self.budget} at fraction {self.offline_fraction} leaves 0 teacher "
-                                          "episodes: raise the budget or the fraction")
-        if method.data != "D" and self.n_online == 0:
-            raise bad("offline_fraction", f"{self.method} needs student episodes, but a budget of {self.budget} at "
-                                          f"fraction {self.offline_fraction} leaves 0: lower the fraction or raise "
-                                          "the budget")
-        if self.warmup_updates < 0:
-            raise bad("warmup_updates", "must be 0 (no warm-up) or a positive number of gradient steps")
-        if self.warmup_updates and method.trains_offline_updates:
-            raise bad("warmup_updates", f"{self.method} has its own offline phase (offline_updates): "
-                                        "leave warmup_updates at 0")
-        if self.warmup_updates and self.n_offline == 0:
-            raise bad("warmup_updates", "a warm-up trains on teacher episodes: use an offline fraction above 0")
-
-    def method_row(self):
-        """The method-table row with this run's beta, gripper_beta, eta and batch fraction."""
-        from robotime.agents.methods import get_method
-
-        overrides = {"temperature": self.eta, "offline_batch_fraction": self.offline_batch_fraction}
-        if self.beta is not None:
-            overrides["beta"] = self.beta
-        if self.gripper_beta is not None:
-            overrides["gripper_beta"] = self.gripper_beta
-        return get_method(self.method, **overrides)
+            raise bad(self, "offline_fraction", "must lie in [0, 1]")
+        if self.image_size < 1:
+            raise bad(self, "image_size", "must be a positive integer")
 
     @property
     def n_offline(self) -> int:
@@ -306,34 +76,368 @@ class RunConfig:
     def n_online(self) -> int:
         return self.budget - self.n_offline
 
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """How the learner is fed: batches, gradient steps, and the method's prior and weights."""
+
+    batch_size: int = setting(64, "transitions per gradient step")
+    updates_per_step: float = setting(1.0, "gradient steps per environment step of the student (paper: 0.2)")
+    fused_updates: int = setting(1, "gradient steps compiled into one call (a scan over that many batches): the "
+                                    "same steps, fewer calls")
+    offline_updates: int = setting(20_000, "gradient steps of the offline-only methods (BC, CRR) and of AWAC's "
+                                           "offline phase")
+    warmup_updates: int = setting(0, "gradient steps on the teacher episodes alone before the first student "
+                                     "episode, for the methods that learn from both (0, the paper's)")
+    offline_batch_fraction: float = setting(0.5, "share of each batch drawn from the teacher episodes where "
+                                                 "teacher and student episodes are mixed (paper: 0.5)")
+    beta: float | None = setting(None, "the teacher's weight in the prior mixture (None: the method's)")
+    gripper_beta: float | None = setting(
+        None, "None (the paper's): the gripper comes with its sample's arm from one mixture of whole actions; a "
+              "number: the teacher's weight in a mixture of the gripper alone, drawn apart from the arm's")
+    eta: float = setting(1.0, "temperature of the exponential weights (MPO and R-MPO learn theirs from a KL bound)")
+    student_previous_action: str = setting(
+        "none", "what of its previous action the student observes: 'none' (against the copycat problem), "
+                "'gripper' (its gripper command), 'all'", STUDENT_PREVIOUS_ACTION)
+
+    def __post_init__(self) -> None:
+        check_choices(self)
+        for name in ("batch_size", "fused_updates"):
+            if getattr(self, name) < 1:
+                raise bad(self, name, "must be a positive integer")
+        if self.updates_per_step <= 0:
+            raise bad(self, "updates_per_step", "must be positive (the paper uses 0.2: 1 gradient step per 5 actor "
+                                                "steps)")
+        if self.offline_updates < 0 or self.warmup_updates < 0:
+            name = "offline_updates" if self.offline_updates < 0 else "warmup_updates"
+            raise bad(self, name, "must be 0 or a positive number of gradient steps")
+        if not 0.0 < self.offline_batch_fraction < 1.0:
+            raise bad(self, "offline_batch_fraction", "must lie in (0, 1) (the paper: 0.5)")
+        for name in ("beta", "gripper_beta"):
+            if getattr(self, name) is not None and not 0.0 <= getattr(self, name) <= 1.0:
+                raise bad(self, name, "the teacher's mixture weight must lie in [0, 1]")
+        if self.eta <= 0:
+            raise bad(self, "eta", "the temperature must be positive")
+
+
+@dataclass(frozen=True)
+class ActingConfig:
+    """Student episodes from actors while the learner trains (robotime/run/parallel.py)."""
+
+    actors: int = setting(0, "student episodes come from this many Ray actors while the learner trains; 0: the "
+                             "serial loop, an episode and then the gradient steps it is owed")
+    publish_every: int = setting(100, "with actors, the learner publishes its policy every this many gradient "
+                                      "steps; an actor starts each episode with the newest")
+    max_update_lag: int = setting(1000, "with actors, no new episode starts while the learner owes more than this "
+                                        "many gradient steps")
+
+    def __post_init__(self) -> None:
+        if self.publish_every < 1:
+            raise bad(self, "publish_every", "must be a positive integer")
+        for name in ("actors", "max_update_lag"):
+            if getattr(self, name) < 0:
+                raise bad(self, name, "must be 0 or a positive integer")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """Evaluation and bookkeeping."""
+
+    eval_every: int = setting(50, "evaluate every this many episodes used")
+    offline_eval_every: int = setting(5_000, "offline-only methods evaluate every this many gradient steps")
+    eval_episodes_during: int = setting(20, "episodes of each evaluation during training")
+    eval_episodes: int = setting(100, "episodes of the final evaluation, the same for student and teacher")
+    checkpoint_every: int = setting(10, "checkpoint the learner every this many student episodes")
+    dataset_cache: str = setting("runs/.datasets", "where teacher episodes are kept and shared between runs")
+    deploy: str = setting("auto", "the deterministic controller deployed, for student and teacher alike: 'mode' "
+                                  "(the paper's), 'switch' (the mode arm, the switch gripper rule) or 'auto' (switch "
+                                  "with a gripper, else mode)", ("auto", "mode", "switch"))
+
+    def __post_init__(self) -> None:
+        check_choices(self)
+        for name in ("eval_every", "offline_eval_every", "eval_episodes_during", "eval_episodes", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise bad(self, name, "must be a positive integer")
+
+
+PARTS: dict[str, type] = {"run": RunSpec, "training": TrainingConfig, "learner": LearnerConfig,
+                          "acting": ActingConfig, "evaluation": EvaluationConfig}
+# Each setting's flat name -> its path from RunConfig, e.g. "critic_atoms": ("learner", "network", "critic_atoms").
+SETTINGS: dict[str, tuple[str, ...]] = {path[-1]: (part, *path) for part, cls in PARTS.items()
+                                        for path, _ in setting_fields(cls)}
+SETTING_FIELDS: dict[str, dataclasses.Field] = {path[-1]: f for cls in PARTS.values()
+                                                for path, f in setting_fields(cls)}
+# The parts that only some methods use, and the methods that use them.
+_METHOD_PARTS: dict[tuple[str, ...], tuple[str, Any]] = {
+    ("learner", "critic"): ("the methods with a critic", lambda m: m.needs_critic),
+    ("learner", "mpo"): ("MPO and R-MPO", lambda m: m.kl_constrained),
+}
+
+# The settings of format 2 (flat config.json files).
+FORMAT_2_SETTINGS = (
+    "task", "triplet", "teacher", "method", "budget", "offline_fraction", "seed", "obs_mode", "image_size",
+    "batch_size", "updates_per_step", "offline_updates", "warmup_updates", "offline_batch_fraction", "beta",
+    "gripper_beta", "eta", "num_samples", "actor_lr", "student_previous_action", "hidden", "discount", "n_step",
+    "critic_lr", "td_next_action", "critic_head", "critic_v_min", "critic_v_max", "critic_atoms", "mpo_epsilon",
+    "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std", "actors", "publish_every",
+    "max_update_lag", "eval_every", "offline_eval_every", "eval_episodes_during", "eval_episodes",
+    "checkpoint_every", "dataset_cache")
+# What a run did before each setting existed, as that setting's value, for the stored
+# configs written without it; every setting added from now on needs an entry. MPO's std
+# bound and its initial multiplier were fixed at 1e-6 and 1000 before they became settings.
+BEFORE_FIELD: dict[str, Any] = {
+    "mpo_epsilon": 0.1, "mpo_epsilon_std": 1e-6, "mpo_init_alpha_std": 1000.0,
+    "mpo_epsilon_mean": 0.0025, "mpo_epsilon_gripper": 0.0025,
+    "critic_head": (128,), "critic_v_min": 0.0, "critic_v_max": 100.0, "critic_atoms": 48,
+    "warmup_updates": 0, "student_previous_action": "none", "td_next_action": "sampled",
+    "actors": 0, "publish_every": 100, "max_update_lag": 1000, "gripper_beta": None,
+    # settings of format 3 that were fixed values before
+    "camera_channels": (16, 32, 32, 32), "camera_features": 64, "min_std": 1e-2, "init_std": 0.5,
+    "td_next_samples": 4, "target_update": "polyak", "tau": 0.005, "target_period": 100, "max_grad_norm": 40.0,
+    "mpo_per_dimension": True, "mpo_init_temperature": 10.0, "mpo_init_alpha_mean": 10.0,
+    "mpo_init_alpha_gripper": 10.0, "mpo_dual_lr": 1e-2,
+    # settings of format 3 that are new mechanisms, off before
+    "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2,
+    # changes no training; the results of older runs are upgraded to the controller "auto" deploys
+    "deploy": "auto",
+}
+_KIND_WORDS = {int: "an integer", float: "a number", str: "a string", bool: "true or false",
+               tuple: "a sequence of layer sizes"}
+
+
+def setting_groups() -> dict[str, tuple[str, ...]]:
+    """The settings by the part that holds them, titled by the part's docstring: the
+    sections of ``robotime train --help``."""
+    groups: dict[str, list[str]] = {}
+    for name, path in SETTINGS.items():
+        part = _get_at(RunConfig(), path[:-1])
+        title = (type(part).__doc__ or type(part).__name__).split("\n")[0].rstrip(".")
+        groups.setdefault(title, []).append(name)
+    return {title: tuple(names) for title, names in groups.items()}
+
+
+def setting_kind(name: str) -> type:
+    """The type of a setting's values: that of its default (float where the default is None)."""
+    default = SETTING_FIELDS[name].default
+    return float if default is None else type(default)
+
+
+def setting_doc(name: str) -> str:
+    return SETTING_FIELDS[name].metadata["doc"]
+
+
+def _checked_value(name: str, value: Any) -> Any:
+    """``value`` as setting ``name`` holds it, or the error saying what it must be (for
+    example budget="4" from a hand-written dict, instead of a '<' error later)."""
+    kind = setting_kind(name)
+    if value is None and SETTING_FIELDS[name].default is None:
+        return None
+    if kind is tuple:
+        if isinstance(value, (list, tuple)) and all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            return tuple(value)
+    elif kind is bool:
+        if isinstance(value, bool):
+            return value
+    elif kind in (int, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and (
+                kind is float or float(value).is_integer()):
+            return kind(value)
+    elif isinstance(value, str):
+        return value
+    raise ConfigError(f"RunConfig.{name}={value!r}: must be {_KIND_WORDS[kind]}, not {type(value).__name__}")
+
+
+def _replace_at(part: Any, path: tuple[str, ...], value: Any) -> Any:
+    if len(path) == 1:
+        return dataclasses.replace(part, **{path[0]: value})
+    return dataclasses.replace(part, **{path[0]: _replace_at(getattr(part, path[0]), path[1:], value)})
+
+
+def _get_at(obj: Any, path: tuple[str, ...]) -> Any:
+    for name in path:
+        obj = getattr(obj, name)
+    return obj
+
+
+def _unknown(names: list[str]) -> ConfigError:
+    hints = [f"{n} (did you mean {', '.join(difflib.get_close_matches(n, SETTINGS, 2))}?)"
+             if difflib.get_close_matches(n, SETTINGS, 1) else n for n in names]
+    return ConfigError(f"unknown RunConfig settings {', '.join(hints)}; `robotime train --help` lists them all")
+
+
+@dataclass(frozen=True, init=False)
+class RunConfig:
+    """One run, composed of its parts (module docstring). Make it from flat settings,
+    ``RunConfig(method="bc", budget=100)``, or from parts, ``RunConfig(run=RunSpec(...))``,
+    or both (the settings then change the given parts); read a setting flat
+    (``config.budget``) or through its part (``config.run.budget``)."""
+
+    run: RunSpec
+    training: TrainingConfig
+    learner: LearnerConfig
+    acting: ActingConfig
+    evaluation: EvaluationConfig
+
+    def __init__(self, **settings: Any) -> None:
+        parts = {name: settings.pop(name, None) or cls() for name, cls in PARTS.items()}
+        unknown = sorted(set(settings) - set(SETTINGS))
+        if unknown:
+            raise _unknown(unknown)
+        checked = {name: _checked_value(name, value) for name, value in settings.items()}
+        for part in PARTS:
+            changes = {name: v for name, v in checked.items() if SETTINGS[name][0] == part}
+            try:
+                for name, value in changes.items():
+                    parts[part] = _replace_at(parts[part], SETTINGS[name][1:], value)
+            except ConfigError as err:
+                raise ConfigError(f"RunConfig.{err}") from None
+        for name, part in parts.items():
+            object.__setattr__(self, name, part)
+        self._check()
+
+    def __getattr__(self, name: str) -> Any:
+        path = SETTINGS.get(name)
+        if path is None:
+            raise AttributeError(f"RunConfig has no setting {name!r}")
+        return _get_at(self, path)
+
+    def _check(self) -> None:
+        """The checks across parts; each part checked its own settings when it was made."""
+        c, method = self, self.method_row()
+
+        def bad_split(why: str) -> ConfigError:
+            return ConfigError(f"RunConfig.offline_fraction={c.offline_fraction!r}: {why}")
+
+        if method.data == "D" and c.n_online:
+            raise bad_split(f"{c.method} learns from teacher episodes only: use an offline fraction of 1")
+        if method.data == "B" and c.n_offline:
+            raise bad_split(f"{c.method} learns from student episodes only: use an offline fraction of 0")
+        if method.data in ("D", "scheduled") and c.n_offline == 0:
+            raise bad_split(f"{c.method} needs teacher episodes: use a fraction above 0")
+        if method.data == "D+B" and c.n_offline == 0:
+            raise bad_split(f"{c.method} learns from teacher and student episodes, but a budget of {c.budget} at "
+                            f"fraction {c.offline_fraction} leaves 0 teacher episodes: raise the budget or the "
+                            "fraction")
+        if method.data != "D" and c.n_online == 0:
+            raise bad_split(f"{c.method} needs student episodes, but a budget of {c.budget} at fraction "
+                            f"{c.offline_fraction} leaves 0: lower the fraction or raise the budget")
+        if c.warmup_updates and method.trains_offline_updates:
+            raise ConfigError(f"RunConfig.warmup_updates={c.warmup_updates}: {c.method} has its own offline phase "
+                              "(offline_updates): leave warmup_updates at 0")
+        if c.warmup_updates and c.n_offline == 0:
+            raise ConfigError(f"RunConfig.warmup_updates={c.warmup_updates}: a warm-up trains on teacher episodes: "
+                              "use an offline fraction above 0")
+        for path, (users, uses) in _METHOD_PARTS.items():
+            given, default = _get_at(self, path), _get_at(LearnerConfig(), path[1:])
+            if not uses(method) and given != default:
+                changed = [f.name for f in dataclasses.fields(given) if getattr(given, f.name) != getattr(default, f.name)]
+                raise ConfigError(f"RunConfig: {', '.join(changed)} apply to {users} only, and {c.method} has no "
+                                  f"use for them: leave them unset")
+
+    def method_row(self) -> Method:
+        """The method-table row with this run's beta, gripper_beta, eta and batch fraction."""
+        t = self.training
+        overrides: dict[str, Any] = {"temperature": t.eta, "offline_batch_fraction": t.offline_batch_fraction}
+        if t.beta is not None:
+            overrides["beta"] = t.beta
+        if t.gripper_beta is not None:
+            overrides["gripper_beta"] = t.gripper_beta
+        try:
+            return get_method(self.run.method, **overrides)
+        except ValueError as err:
+            raise ConfigError(f"RunConfig: {err}") from err
+
+    @property
+    def n_offline(self) -> int:
+        return self.run.n_offline
+
+    @property
+    def n_online(self) -> int:
+        return self.run.n_online
+
+    def settings(self) -> dict[str, Any]:
+        """Every setting by its flat name."""
+        return {name: _get_at(self, path) for name, path in SETTINGS.items()}
+
+    def _used(self, path: tuple[str, ...]) -> bool:
+        rule = _METHOD_PARTS.get(path)
+        return rule is None or rule[1](self.method_row())
+
     def to_dict(self) -> dict[str, Any]:
-        """Every field, and the ``format`` of the file it goes into."""
-        return {"format": CONFIG_FORMAT, **dataclasses.asdict(self)}
+        """The ``format`` and one object per part, without the parts this method has no use for."""
+        def part_dict(part: Any, path: tuple[str, ...]) -> dict[str, Any]:
+            out = {}
+            for f in dataclasses.fields(part):
+                value = getattr(part, f.name)
+                if dataclasses.is_dataclass(value) and not f.metadata.get("derived"):
+                    if self._used((*path, f.name)):
+                        out[f.name] = part_dict(value, (*path, f.name))
+                elif "doc" in f.metadata and not f.metadata.get("derived"):
+                    out[f.name] = list(value) if isinstance(value, tuple) else value
+            return out
+
+        return {"format": CONFIG_FORMAT, **{name: part_dict(getattr(self, name), (name,)) for name in PARTS}}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "the config") -> "RunConfig":
-        """The config of ``to_dict``'s output. One that lacks fields (written before they
-        existed) is refused rather than completed with today's defaults, which may mean
-        another run; ``robotime upgrade-config`` writes them as that run had them."""
+        """The config of ``to_dict``'s output, or of a flat file of format 2. One that lacks
+        settings it should hold (written before they existed) is refused rather than
+        completed with today's defaults, which may mean another run; ``robotime
+        upgrade-config`` writes them as that run had them."""
         data = dict(data)
         version = data.pop("format", 1)
         if not isinstance(version, int) or version > CONFIG_FORMAT:
             raise ConfigError(f"{source} has config format {version!r}; this robotime reads formats up to "
                               f"{CONFIG_FORMAT}: upgrade robotime to read it")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
+        flat = data if version < 3 else _flatten(data, source)
+        unknown = sorted(set(flat) - set(SETTINGS))
         if unknown:
-            raise ConfigError(f"unknown RunConfig fields {unknown} in {source}; known fields: {sorted(known)}")
-        missing = sorted(known - set(data))
+            raise ConfigError(f"unknown RunConfig settings {unknown} in {source}; known settings: {sorted(SETTINGS)}")
+        expected = set(FORMAT_2_SETTINGS) if version < 3 else set(SETTINGS) - set(_omitted_settings(data))
+        missing = sorted(expected - set(flat))
         if missing:
-            raise ConfigError(f"{source} was written by an older robotime and lacks the fields {missing}; today's "
+            raise ConfigError(f"{source} was written by an older robotime and lacks the settings {missing}; today's "
                               "defaults could change what the run was, so it is not read. 'robotime upgrade-config "
                               "PATH' writes them with the values runs had before they existed")
-        return cls(**data)
+        if version < 3:  # the settings of format 3 as they were; the parts its method has no use for dropped
+            flat = {**{k: v for k, v in BEFORE_FIELD.items() if k not in FORMAT_2_SETTINGS}, **flat}
+            method = get_method(flat["method"]) if flat.get("method") in METHODS else None
+            unused = {name for name in flat for path, (_, uses) in _METHOD_PARTS.items()
+                      if method and SETTINGS[name][:len(path)] == path and not uses(method)}
+            flat = {k: v for k, v in flat.items() if k not in unused}
+        return cls(**flat)
 
     @classmethod
     def load(cls, path: str | Path) -> "RunConfig":
         return cls.from_dict(_read_config_file(path), source=str(path))
+
+
+def _flatten(data: dict[str, Any], source: str) -> dict[str, Any]:
+    """A format-3 file's settings by their flat names."""
+    flat: dict[str, Any] = {}
+
+    def walk(obj: dict[str, Any], where: str) -> None:
+        for key, value in obj.items():
+            if isinstance(value, dict):
+                walk(value, f"{where}.{key}")
+            else:
+                flat[key] = value
+
+    for part, value in data.items():
+        if part not in PARTS or not isinstance(value, dict):
+            raise ConfigError(f"{source}: {part!r} is not a part of a RunConfig; its parts are {sorted(PARTS)}")
+        walk(value, part)
+    return flat
+
+
+def _omitted_settings(data: dict[str, Any]) -> Iterator[str]:
+    """The settings of the method-dependent parts that a format-3 file leaves out."""
+    for path in _METHOD_PARTS:
+        obj: Any = data
+        for name in path:
+            obj = obj.get(name) if isinstance(obj, dict) else None
+        if obj is None:
+            yield from (name for name, p in SETTINGS.items() if p[:len(path)] == path)
 
 
 def _read_config_file(path: str | Path) -> dict[str, Any]:
@@ -342,17 +446,36 @@ def _read_config_file(path: str | Path) -> dict[str, Any]:
     except json.JSONDecodeError as err:
         raise ConfigError(f"{path} is not valid JSON ({err}); delete it or fix it by hand") from err
     if not isinstance(data, dict):
-        raise ConfigError(f"{path} holds {type(data).__name__}, not a RunConfig's fields; delete it or fix it by hand")
+        raise ConfigError(f"{path} holds {type(data).__name__}, not a RunConfig's settings; delete it or fix it by "
+                          "hand")
     return data
 
 
 def upgrade_config_file(path: str | Path) -> dict[str, Any]:
-    """Rewrite an older ``config.json`` in today's format, each field it lacks set to
-    ``BEFORE_FIELD``'s value, what runs did before the field existed; returns the fields added."""
+    """Rewrite an older ``config.json`` in today's format, each setting it lacks set to
+    ``BEFORE_FIELD``'s value, what runs did before the setting existed; returns the settings added."""
     data = _read_config_file(path)
-    added = {k: v for k, v in BEFORE_FIELD.items() if k not in data}
-    config = RunConfig.from_dict({**data, **added}, source=str(path))
+    if data.get("format", 1) >= 3:
+        flat, added = _flatten({k: v for k, v in data.items() if k != "format"}, str(path)), {}
+        missing = set(SETTINGS) - set(flat) - set(_omitted_settings(data))
+        added = {k: v for k, v in BEFORE_FIELD.items() if k in missing}
+        config = RunConfig.from_dict({"format": data["format"], **_nest({**flat, **added})}, source=str(path))
+    else:
+        added = {k: v for k, v in BEFORE_FIELD.items() if k not in data and k in FORMAT_2_SETTINGS}
+        config = RunConfig.from_dict({**data, **added}, source=str(path))
+        added.update({k: v for k, v in BEFORE_FIELD.items() if k not in FORMAT_2_SETTINGS})
     tmp = Path(str(path) + ".tmp")
     tmp.write_text(json.dumps(config.to_dict(), indent=2))
     tmp.replace(path)
     return added
+
+
+def _nest(flat: dict[str, Any]) -> dict[str, Any]:
+    """Flat settings as the nested objects of format 3."""
+    out: dict[str, Any] = {}
+    for name, value in flat.items():
+        node = out
+        for key in SETTINGS[name][:-1]:
+            node = node.setdefault(key, {})
+        node[name] = value
+    return out

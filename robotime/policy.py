@@ -4,11 +4,14 @@
 written by ``Policy.save`` (``robotime export-policy RUN --out FILE``) and returns a
 ``Policy``:
 
+- ``policy.controller()``: the deployed controller, the one a run's ``success`` measures: a
+  deterministic policy whose gripper follows the switch rule and cannot wait for ever
+  (``robotime.gripper``; call its ``reset()`` at each episode's start); ``controller("argmax")``
+  is the mode controller, the paper's evaluation;
 - ``policy.act(obs, deterministic=True)``: the raw environment observation (one, or a
-  batch with a leading axis) in, the action out: in the policy's [-1, 1], or, loaded with
-  ``env``, in that environment's action bounds;
-- ``policy.controller("switch")``: a deterministic policy whose gripper cannot wait for
-  ever (``robotime.gripper``; call its ``reset()`` at each episode's start);
+  batch with a leading axis) in, the mode action out (stateless, so its gripper is the
+  argmax), or a sample with ``deterministic=False``: in the policy's [-1, 1], or, loaded
+  with ``env``, in that environment's action bounds;
 - ``policy.distribution(obs)``: the ``ActionDistribution`` it acts from;
 - ``policy(obs)``: the same for a batch, so a policy is a ``Teacher`` and relabels
   episodes like every other teacher.
@@ -120,9 +123,10 @@ class Policy:
         dist = self.distribution(obs)
         return self._to_env(dist.mode() if deterministic else dist.sample(rng or np.random.default_rng()))
 
-    def controller(self, gripper: str = "argmax") -> DeterministicController:
+    def controller(self, gripper: str = "switch") -> DeterministicController:
         """The deterministic policy for one episode at a time (``reset()`` at its start):
-        the mode arm, the gripper by ``gripper`` ("argmax", or "switch": ``robotime.gripper``)."""
+        the mode arm, the gripper by ``gripper`` ("switch", the deployed controller's:
+        ``robotime.gripper``; or "argmax", the mode controller's)."""
         return DeterministicController(self.distribution, gripper, to_env=self._to_env)
 
     def _to_env(self, action: np.ndarray) -> np.ndarray:
@@ -159,7 +163,7 @@ class Policy:
     def _behaviour(self) -> dict[str, Any]:
         return {
             "spec": [[f.key, list(f.shape), f.dtype] for f in self.spec],
-            "network": {"hidden_sizes": list(self.network.hidden_sizes), "min_std": self.network.min_std,
+            "network": {"hidden_sizes": list(self.network.hidden), "min_std": self.network.min_std,
                         "init_std": self.network.init_std, "camera_channels": list(self.network.camera_channels),
                         "camera_features": self.network.camera_features},
             "normalizer": {"mean": {k: v.tolist() for k, v in self.normalizer.mean.items()},
@@ -207,7 +211,7 @@ class Policy:
             behaviour, source = json.loads(payload["behaviour"]), json.loads(payload["source"])
             spec = tuple(ObsField(k, tuple(shape), dtype) for k, shape, dtype in behaviour["spec"])
             net = behaviour["network"]
-            network = NetworkConfig(hidden_sizes=tuple(net["hidden_sizes"]), min_std=net["min_std"],
+            network = NetworkConfig(hidden=tuple(net["hidden_sizes"]), min_std=net["min_std"],
                                     init_std=net["init_std"], camera_channels=tuple(net["camera_channels"]),
                                     camera_features=net["camera_features"])
             norm = behaviour["normalizer"]
@@ -250,7 +254,7 @@ class Policy:
                   "teacher": config.teacher, "seed": config.seed, "budget": config.budget,
                   "gradient_steps": int(checkpoint["state"]["step"]), "run": str(run_dir)}
         layout = ActionLayout.from_json(learner["action"]) if "action" in learner else STACKING
-        return cls(spec, NetworkConfig(hidden_sizes=config.hidden, action=layout), params,
+        return cls(spec, dataclasses.replace(config.learner.network, action=layout), params,
                    ObsNormalizer.load(needed[2]), config.student_previous_action, source)
 
 

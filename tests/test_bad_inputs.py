@@ -16,6 +16,7 @@ import pytest
 
 from robotime.cli import main
 from robotime.config import RunConfig
+from robotime.run.names import check_names
 from robotime.distributions import ActionLayout
 from robotime.run.loop import train
 
@@ -81,8 +82,7 @@ def _config_file(data: dict) -> str:
 
 def _older_config() -> str:
     old = RunConfig().to_dict()
-    for field in ("format", "td_next_action"):
-        del old[field]
+    del old["learner"]["critic"]["td_next_action"]
     return _config_file(old)
 
 
@@ -105,13 +105,13 @@ CASES: dict[str, Callable[[], str]] = {
     "config-budget-zero": lambda: _error(lambda: RunConfig(budget=0)),
     "config-no-teacher-episodes": lambda: _error(lambda: RunConfig(method="r-crr", budget=1, offline_fraction=0.5)),
     "config-offline-only": lambda: _error(lambda: RunConfig(method="bc", offline_fraction=0.5)),
-    "config-triplet": lambda: _error(lambda: RunConfig(triplet="9")),
+    "config-triplet": lambda: _error(lambda: check_names(RunConfig(triplet="9"))),
     "config-eta": lambda: _error(lambda: RunConfig(eta=0.0)),
     "config-td-next-action": lambda: _error(lambda: RunConfig(td_next_action="greedy")),
-    "config-task": lambda: _error(lambda: RunConfig(task="nope")),
-    "config-teacher": lambda: _error(lambda: RunConfig(teacher="nobody")),
+    "config-task": lambda: _error(lambda: check_names(RunConfig(task="nope"))),
+    "config-teacher": lambda: _error(lambda: check_names(RunConfig(teacher="nobody"))),
     "config-obs-mode": lambda: _error(lambda: RunConfig(obs_mode="depth")),
-    "config-teacher-path": lambda: _error(lambda: RunConfig(teacher="runs/missing.policy")),
+    "config-teacher-path": lambda: _error(lambda: check_names(RunConfig(teacher="runs/missing.policy"))),
     "cli-budget": lambda: _cli("train", "--budget", "abc", "--out", "r"),
     "cli-hidden": lambda: _cli("train", "--hidden", "a,b", "--out", "r"),
     "cli-sweep": lambda: _cli("study", "--sweep", "colour", "--values", "1", "--methods", "bc", "--seeds", "0",

@@ -143,19 +143,20 @@ def test_render_works_headless_without_mujoco_gl_and_exits_cleanly(tmp_path):
     assert out.stat().st_size > 0 and "Exception ignored" not in done.stderr
 
 
-def test_train_help_shows_every_run_setting_once_in_its_group(capsys):
-    import dataclasses
+def test_train_help_shows_every_run_setting_once_in_its_group_with_its_documentation(capsys):
+    from robotime.config import SETTINGS, setting_doc, setting_groups
 
-    from robotime.config import FIELD_GROUPS, RunConfig
-
-    names = [f.name for f in dataclasses.fields(RunConfig)]
-    assert [n for group in FIELD_GROUPS.values() for n in group] == names  # each field once, in the groups' order
+    groups = setting_groups()
+    assert sorted(n for group in groups.values() for n in group) == sorted(SETTINGS)  # each setting once
     with pytest.raises(SystemExit):
         main(["train", "--help"])
     text = capsys.readouterr().out
-    sections = [text.index(f"\n{title}:\n") for title in FIELD_GROUPS]
+    sections = [text.index(f"\n{title}:\n") for title in groups]
     assert sections == sorted(sections)
-    for (title, group), start, end in zip(FIELD_GROUPS.items(), sections, sections[1:] + [len(text)]):
+    flat = " ".join(text.split())
+    for (title, group), start, end in zip(groups.items(), sections, sections[1:] + [len(text)]):
         for name in group:
             assert text.count(f"  --{name.replace('_', '-')} ") == 1 and f"  --{name.replace('_', '-')} " in \
                 text[start:end], (title, name)
+            if name != "teacher":
+                assert " ".join(setting_doc(name).split()[:6]) in flat, name

@@ -102,37 +102,45 @@ FORMAT_1_FIELDS = {  # what every config.json has held since the run loop first 
     "teacher", "triplet", "updates_per_step"}
 
 
-def test_every_field_added_since_the_first_configs_says_what_ran_before_it():
-    import dataclasses
+def test_every_setting_added_since_the_first_configs_says_what_ran_before_it():
+    from robotime.config import BEFORE_FIELD, SETTINGS
 
-    from robotime.config import BEFORE_FIELD
-
-    fields = {f.name for f in dataclasses.fields(RunConfig)}
-    assert fields - set(BEFORE_FIELD) == FORMAT_1_FIELDS, "a new RunConfig field needs its entry in BEFORE_FIELD"
-    assert set(BEFORE_FIELD) <= fields
+    assert set(SETTINGS) - set(BEFORE_FIELD) == FORMAT_1_FIELDS, "a new setting needs its entry in BEFORE_FIELD"
+    assert set(BEFORE_FIELD) <= set(SETTINGS)
 
 
 def test_a_config_from_an_older_robotime_is_refused_until_upgraded_as_it_ran(finished, tmp_path, capsys):
     from robotime.cli import main
+    from robotime.config import FORMAT_2_SETTINGS
 
     config, _ = finished
     run = _killed_copy(finished, tmp_path)
-    old = json.loads((run / "config.json").read_text())
-    for field in ("format", "mpo_init_alpha_std", "td_next_action"):  # as written before these existed
+    old = {k: v for k, v in config.settings().items() if k in FORMAT_2_SETTINGS}  # a flat file of format 1
+    old["critic_v_min"], old["critic_v_max"] = 0.0, 100.0  # as the run stored its derived support
+    for field in ("warmup_updates", "td_next_action"):  # as written before these existed
         del old[field]
-    (run / "config.json").write_text(json.dumps(old))
-    with pytest.raises(ConfigError, match=r"older robotime and lacks the fields \['mpo_init_alpha_std', "
-                                          r"'td_next_action'\].*robotime upgrade-config"):
+    (run / "config.json").write_text(json.dumps({k: list(v) if isinstance(v, tuple) else v for k, v in old.items()}))
+    with pytest.raises(ConfigError, match=r"older robotime and lacks the settings \['td_next_action', "
+                                          r"'warmup_updates'\].*robotime upgrade-config"):
         train(config, run, show_progress=False)
     assert main(["upgrade-config", str(tmp_path)]) == 0
-    assert "mpo_init_alpha_std=1000.0, td_next_action='sampled'" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "td_next_action='sampled'" in printed and "warmup_updates=0" in printed
+    stored = json.loads((run / "config.json").read_text())
+    assert stored["format"] == 3 and "mpo" not in stored["learner"]  # nested parts, none R-CRR has no use for
     upgraded = RunConfig.load(run / "config.json")
-    assert upgraded.mpo_init_alpha_std == 1000.0  # what MPO ran with before the setting, not today's default
-    assert upgraded.mpo_init_alpha_std != RunConfig().mpo_init_alpha_std
-    newer = {**json.loads((run / "config.json").read_text()), "format": 99}
+    assert upgraded.td_next_samples == 4 and upgraded.warmup_updates == 0
+    train(config, run, show_progress=False)  # the upgraded run is the same run: it resumes
+    newer = {**stored, "format": 99}
     (run / "config.json").write_text(json.dumps(newer))
-    with pytest.raises(ConfigError, match="config format 99; this robotime reads formats up to 2"):
+    with pytest.raises(ConfigError, match="config format 99; this robotime reads formats up to 3"):
         RunConfig.load(run / "config.json")
+
+
+def test_a_setting_for_another_method_is_refused():
+    with pytest.raises(ConfigError, match="mpo_epsilon apply to MPO and R-MPO only, and r-crr has no use for them"):
+        RunConfig(method="r-crr", mpo_epsilon=0.2)
+    assert RunConfig(method="r-mpo", mpo_epsilon=0.2).learner.mpo.mpo_epsilon == 0.2
 
 
 def test_worker_pools_die_with_their_parent(tmp_path):

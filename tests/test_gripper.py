@@ -10,6 +10,7 @@ from robotime.gripper import DeterministicController, switch_step
 from robotime.policy import load_policy
 from robotime.run.evaluate import evaluate
 from robotime.run.loop import add_switch_evaluation
+from robotime.study.report import load_result
 from robotime.tasks.registry import make_env
 from tiny_runs import tiny_run
 
@@ -63,14 +64,24 @@ def test_evaluation_resets_the_controller_at_every_episode():
     assert len(resets) == 2
 
 
-def test_a_run_reports_the_switch_gripper_and_adds_it_to_an_older_result(tmp_path):
+def test_a_run_deploys_the_switch_controller_and_upgrades_an_older_result(tmp_path):
     run = tiny_run(tmp_path / "crr", method="crr", budget=2, offline_fraction=1.0, offline_updates=10)
     result = json.loads((run / "result.json").read_text())
-    assert 0.0 <= result["final_switch_success"] <= 1.0 and 0.0 <= result["teacher_switch_success"] <= 1.0
-    older = {k: v for k, v in result.items() if "switch" not in k}
+    assert result["deployed"] == "switch" and result["final_success"] == result["final_switch_success"]
+    assert result["teacher_success"] == result["teacher_switch_success"]
+    assert 0.0 <= result["final_mode_success"] <= 1.0 and 0.0 <= result["teacher_mode_success"] <= 1.0
+    older = {k: v for k, v in result.items() if "switch" not in k and not k.startswith(("final_mode", "teacher_mode"))
+             and k not in ("deployed", "result_format")}  # made before the switch rule: success was the mode's
+    older |= {"final_success": result["final_mode_success"], "success_ci95": result["final_mode_ci95"],
+              "teacher_success": result["teacher_mode_success"], "teacher_ci95": result["teacher_mode_ci95"],
+              "final_any_step_success": result["final_any_step_success"]}
     (run / "result.json").write_text(json.dumps(older))
-    assert add_switch_evaluation(run) == result  # the same seeds, the same deterministic controller
-    assert json.loads((run / "result.json").read_text()) == result
-    controller = load_policy(run).controller("switch")  # what a user deploys: what the run measured
+    with pytest.raises(ValueError, match="older robotime, whose success is the mode controller's"):
+        load_result(run)
+    upgraded = add_switch_evaluation(run)  # the same seeds, the same deterministic controllers
+    assert {k: v for k, v in upgraded.items() if "any_step" not in k} == {
+        k: v for k, v in result.items() if "any_step" not in k}
+    assert load_result(run) == upgraded
+    controller = load_policy(run).controller()  # what a user deploys by default: what the run measured
     again = evaluate(make_env("ministack", "1", obs_mode="state"), controller, 2, seed=0, show_progress=False)
-    assert again.success == result["final_switch_success"]
+    assert again.success == result["final_success"]

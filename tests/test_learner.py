@@ -24,15 +24,15 @@ SPEC = {
     "camera_right": (IMAGE, np.uint8),
 }
 TINY = NetworkConfig(
-    hidden_sizes=(16, 16), critic_head_sizes=(16,), camera_channels=(4, 4), camera_features=8, num_atoms=11, v_max=10.0
+    hidden=(16, 16), critic_head=(16,), camera_channels=(4, 4), camera_features=8, critic_atoms=11, critic_v_min=0.0, critic_v_max=10.0
 )
 # AWAC on an 11-step schedule: temperature 1 until progress 4/11, 0.1 from 5/11
 CONFIG = LearnerConfig(
     network=TINY,
-    actor_learning_rate=1e-3,
-    critic_learning_rate=1e-3,
-    num_action_samples=4,
-    critic=CriticConfig(num_next_action_samples=2),
+    actor_lr=1e-3,
+    critic_lr=1e-3,
+    num_samples=4,
+    critic=CriticConfig(td_next_samples=2),
     schedule_steps=11,
 )
 
@@ -205,7 +205,7 @@ def test_a_mode_td_target_bootstraps_with_the_policys_mode_action(method):
     from robotime import distributions
     from robotime.agents.critic import categorical_td_loss
 
-    config = dataclasses.replace(CONFIG, critic=CriticConfig(next_action="mode"))
+    config = dataclasses.replace(CONFIG, critic=CriticConfig(td_next_action="mode"))
     mode_learner = Learner(method, SPEC, config, obs_keys=STATE_KEYS)
     state = mode_learner.init(jax.random.PRNGKey(0))
     # Give the target critic and the actor weights of their own so that the next action matters.
@@ -224,5 +224,5 @@ def test_a_mode_td_target_bootstraps_with_the_policys_mode_action(method):
     mode_action = distributions.mode(next_policy, xp=jnp)[:, None]
     assert float(metrics["critic_loss"]) == pytest.approx(loss_at(mode_action), rel=1e-5)
     assert float(metrics["critic_loss"]) != pytest.approx(loss_at(-mode_action), rel=1e-5)
-    with pytest.raises(ValueError, match="next_action must be one of"):
-        CriticConfig(next_action="greedy")
+    with pytest.raises(ValueError, match="td_next_action=.greedy.: choose one of"):
+        CriticConfig(td_next_action="greedy")

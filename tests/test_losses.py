@@ -102,7 +102,7 @@ def test_target_updates():
     new = critic.update_target(layers, layers_target, jnp.array(1), polyak)
     np.testing.assert_allclose(new["b"], [0.2, 0.2, 0.2], rtol=1e-6)
     np.testing.assert_allclose(new["w"], np.full((2, 2), -0.8), rtol=1e-6)
-    periodic = critic.CriticConfig(target_update="periodic", period=3)
+    periodic = critic.CriticConfig(target_update="periodic", target_period=3)
     np.testing.assert_array_equal(critic.update_target(online, target, jnp.array(3), periodic)["w"], [1.0, 1.0])
     np.testing.assert_array_equal(critic.update_target(online, target, jnp.array(4), periodic)["w"], [0.0, 0.0])
     with pytest.raises(ValueError, match="target_update"):

@@ -58,7 +58,7 @@ def test_learned_temperature_holds_the_e_step_kl_at_epsilon():
 
     _, history = jax.jit(lambda c: jax.lax.scan(step, c, None, length=3000))((duals, opt_state))
     metrics = jax.tree.map(lambda x: x[-1], history)
-    assert abs(float(metrics["e_step_kl"]) - CONFIG.epsilon) < 0.05 * CONFIG.epsilon
+    assert abs(float(metrics["e_step_kl"]) - CONFIG.mpo_epsilon) < 0.05 * CONFIG.mpo_epsilon
     assert 0.1 < float(metrics["temperature"]) < 100.0
 
 
@@ -66,8 +66,8 @@ def test_m_step_multipliers_keep_the_kls_within_their_bounds():
     """A free Gaussian per state is pulled by weights that favour far-away actions; the
     learned multipliers hold each KL to the target at or below its bound."""
     b, n = 16, 20
-    config = mpo.MpoConfig(epsilon=1.0, epsilon_mean=0.01, epsilon_std=0.005, epsilon_gripper=0.01,
-                           init_alpha_mean=1.0, init_alpha_std=1.0, init_alpha_gripper=1.0)
+    config = mpo.MpoConfig(mpo_epsilon=1.0, mpo_epsilon_mean=0.01, mpo_epsilon_std=0.005, mpo_epsilon_gripper=0.01,
+                           mpo_init_alpha_mean=1.0, mpo_init_alpha_std=1.0, init_alpha_gripper=1.0)
     target = _policy(0.0, 0.3, [1.0, -1.0], b)
     actions = jnp.concatenate([
         jax.random.uniform(jax.random.PRNGKey(0), (b, n, 4), minval=-1.0, maxval=1.0),
@@ -94,11 +94,11 @@ def test_m_step_multipliers_keep_the_kls_within_their_bounds():
     (params, _, _), kls = jax.jit(lambda c: jax.lax.scan(step, c, None, length=12_000))((params, duals, state))
     kl_mean, kl_std, kl_gripper = np.mean(np.asarray(kls[-1000:]), axis=0)  # after convergence
     # per-dimension bounds: the metrics sum over the 4 arm dimensions
-    assert kl_mean <= 4 * config.epsilon_mean * 1.1
-    assert kl_std <= 4 * config.epsilon_std * 1.1
-    assert kl_gripper <= config.epsilon_gripper * 1.1
+    assert kl_mean <= 4 * config.mpo_epsilon_mean * 1.1
+    assert kl_std <= 4 * config.mpo_epsilon_std * 1.1
+    assert kl_gripper <= config.mpo_epsilon_gripper * 1.1
     # and the policy did move towards the better actions, as far as the bound lets it
-    assert float(jnp.mean(params["mean"])) > 0.5 * 0.3 * np.sqrt(2 * config.epsilon_mean)
+    assert float(jnp.mean(params["mean"])) > 0.5 * 0.3 * np.sqrt(2 * config.mpo_epsilon_mean)
 
 
 def _std_kl_after(config: mpo.MpoConfig, steps: int) -> float:
@@ -112,7 +112,7 @@ def _std_kl_after(config: mpo.MpoConfig, steps: int) -> float:
     params = {"mean": jnp.zeros((b, 4)), "log_std": jnp.log(jnp.full((b, 4), 0.5))}
     duals = mpo.init_duals(config, ARM_DIMS)
     opt = optax.adam(1e-3)
-    dual_opt = optax.adam(config.dual_learning_rate)
+    dual_opt = optax.adam(config.mpo_dual_lr)
     state, dual_state = opt.init(params), dual_opt.init(duals)
 
     def step(carry, _):
@@ -137,7 +137,7 @@ def test_std_multiplier_started_at_1000_pins_the_std_in_a_short_run():
     so for thousands of steps it holds the std far inside its bound; started at 10 (the
     run default) the multiplier lets the std's KL reach the bound."""
     bound = 1e-4
-    pinned = _std_kl_after(mpo.MpoConfig(epsilon_std=bound, init_alpha_std=1000.0), 3000)
-    free = _std_kl_after(mpo.MpoConfig(epsilon_std=bound, init_alpha_std=10.0), 3000)
+    pinned = _std_kl_after(mpo.MpoConfig(mpo_epsilon_std=bound, mpo_init_alpha_std=1000.0), 3000)
+    free = _std_kl_after(mpo.MpoConfig(mpo_epsilon_std=bound, mpo_init_alpha_std=10.0), 3000)
     assert pinned < 0.05 * 4 * bound
     assert 0.5 * 4 * bound < free <= 1.1 * 4 * bound

@@ -11,6 +11,7 @@ from robotime.cli import main
 from robotime.config import ConfigError, RunConfig
 from robotime.policy import POLICY_VERSION, PolicyError, load_policy
 from robotime.run.loop import dataset_name, load_trained, train
+from robotime.run.names import check_names
 from robotime.tasks.ministack.env import MiniStackEnv
 from robotime.teachers.base import batch_obs
 from robotime.teachers.registry import GENERALIST_FILE, make_teacher, teacher_version
@@ -89,7 +90,7 @@ def test_a_policy_file_teaches_a_run_and_keys_its_caches_by_its_weights(trained_
     stored = json.loads(next((tmp_path / "datasets").glob("*/store.json")).read_text())
     assert stored["teacher_version"] == teacher_version("ministack", str(path))
     with pytest.raises(ConfigError, match="no policy file or run directory at .*absent.policy"):
-        RunConfig(teacher=str(tmp_path / "absent.policy"))
+        check_names(RunConfig(teacher=str(tmp_path / "absent.policy")))
 
 
 def test_the_shipped_generalist_is_a_policy_that_acts_on_every_test_triplet():

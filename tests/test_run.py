@@ -20,7 +20,7 @@ from robotime.run.loop import Run, load_trained, train
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1)
-RESULT_KEYS = {"method", "task", "triplet", "teacher", "budget", "offline_fraction", "seed", "final_success",
+RESULT_KEYS = {"method", "task", "triplet", "teacher", "budget", "offline_fraction", "seed", "final_success", "deployed",
                "success_ci95", "teacher_success", "episodes_used", "offline_episodes", "online_episodes",
                "gradient_steps", "wall_seconds"}
 
@@ -35,7 +35,6 @@ def tiny(tmp_path, **kw) -> RunConfig:
     (dict(method="r-crr", offline_fraction=1.0), "offline_fraction"),
     (dict(method="awac", offline_fraction=0.0), "offline_fraction"),
     (dict(method="sac"), "method"),
-    (dict(triplet="9"), "triplet"),
     (dict(budget=0), "budget"),
     (dict(eta=0.0), "eta"),
     (dict(beta=1.5), "beta"),
@@ -58,6 +57,16 @@ def tiny(tmp_path, **kw) -> RunConfig:
 def test_bad_configs_name_the_field(kwargs, field):
     with pytest.raises(ConfigError, match=field):
         RunConfig(**kwargs)
+
+
+def test_names_are_checked_where_a_run_is_built(tmp_path):
+    from robotime.run.names import check_names
+
+    config = RunConfig(triplet="9", dataset_cache=str(tmp_path / "datasets"))  # a config is plain data
+    with pytest.raises(ConfigError, match="triplet='9': choose one of"):
+        check_names(config)
+    with pytest.raises(ConfigError, match="triplet='9': choose one of"):
+        train(config, tmp_path / "run", show_progress=False)
 
 
 def test_the_critic_head_sizes_reach_the_learner(tmp_path):
@@ -156,7 +165,8 @@ def test_the_runs_mpo_settings_reach_the_learner(tmp_path):
     config = tiny(tmp_path, method="r-mpo", mpo_epsilon=0.05, mpo_epsilon_mean=0.01, mpo_epsilon_gripper=0.02,
                   mpo_epsilon_std=3e-4, mpo_init_alpha_std=7.0)
     mpo = Run(config, tmp_path / "run", show_progress=False)._learner().config.mpo
-    assert (mpo.epsilon, mpo.epsilon_mean, mpo.epsilon_gripper, mpo.epsilon_std, mpo.init_alpha_std) == (
+    assert (mpo.mpo_epsilon, mpo.mpo_epsilon_mean, mpo.mpo_epsilon_gripper, mpo.mpo_epsilon_std,
+            mpo.mpo_init_alpha_std) == (
         0.05, 0.01, 0.02, 3e-4, 7.0)
 
 
@@ -293,7 +303,7 @@ def test_the_readme_python_examples_run(tmp_path, monkeypatch):
 def test_the_td_next_action_option_reaches_the_learner_and_round_trips(tmp_path):
     config = tiny(tmp_path, method="r-crr", td_next_action="mode")
     assert RunConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
-    assert Run(config, tmp_path / "run", show_progress=False)._learner().config.critic.next_action == "mode"
+    assert Run(config, tmp_path / "run", show_progress=False)._learner().config.critic.td_next_action == "mode"
     with pytest.raises(ConfigError, match="td_next_action"):
         tiny(tmp_path, td_next_action="greedy")
 
@@ -497,7 +507,7 @@ def test_a_run_stores_the_support_it_derived_and_a_user_env_without_a_reward_ran
             return np.zeros(2, np.float32), -float(np.abs(action).sum()) / 2, False, False, {}
 
     still = _Still(ActionLayout(2, gripper=False))
-    config = tiny(tmp_path, method="bc", budget=1, offline_fraction=1.0, offline_updates=1, discount=0.95)
+    config = tiny(tmp_path, method="crr", budget=1, offline_fraction=1.0, offline_updates=1, discount=0.95)
     train(config, tmp_path / "run", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False)
     stored = RunConfig.load(tmp_path / "run" / "config.json")
     assert (stored.critic_v_min, stored.critic_v_max) == pytest.approx((-20.0, 0.0))

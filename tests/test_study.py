@@ -22,7 +22,7 @@ def test_a_beta_study_runs_every_point_once_and_reports_from_disk(tmp_path, caps
     first = capsys.readouterr().out
     assert first.count("[") >= 2 and "beta=0.0" in first and "beta=1.0" in first
     configs = sorted(out.glob("r-crr/beta=*/s0/config.json"))
-    assert [json.loads(p.read_text())["beta"] for p in configs] == [0.0, 1.0]
+    assert [RunConfig.load(p).beta for p in configs] == [0.0, 1.0]
     stamps = {p: p.with_name("result.json").stat().st_mtime_ns for p in configs}
 
     assert main(args) == 0  # finished points are loaded, not re-run
@@ -53,13 +53,15 @@ def test_a_beta_study_runs_every_point_once_and_reports_from_disk(tmp_path, caps
 
 def test_the_summary_averages_each_rate_over_seeds_and_leaves_missing_ones_out():
     def result(seed, success, any_step, online, wall):
-        return {"method": "r-crr", "seed": seed, "final_success": success, "final_sampled_success": 0.5,
+        return {"method": "r-crr", "seed": seed, "deployed": "switch", "final_success": success,
+                "final_mode_success": success / 2, "final_sampled_success": 0.5,
                 "final_any_step_success": any_step, "online_student_success": online, "teacher_success": 0.3,
                 "offline_fraction": 0.5, "gradient_steps": 10, "wall_seconds": wall}
 
     summary = summarise([result(0, 0.1, 0.4, 0.2, 30.0), result(1, 0.3, 0.6, 0.4, 10.0)], lambda r: r["method"])
     s = summary["r-crr"]
     assert s["success_mean"] == pytest.approx(0.2) and s["any_step_mean"] == pytest.approx(0.5)
+    assert s["mode_mean"] == pytest.approx(0.1) and s["deployed"] == ["switch"]
     assert s["online_student_success_mean"] == pytest.approx(0.3) and s["wall_seconds_range"] == [10.0, 30.0]
     offline = summarise([result(0, 0.1, 0.4, None, 5.0)], lambda r: r["method"])["r-crr"]
     assert offline["online_student_success_mean"] is None  # an offline-only run has no student episodes
@@ -161,7 +163,8 @@ def test_without_an_offline_fraction_each_method_gets_its_own(tmp_path):
 
 def test_gaps_to_the_best_method_are_paired_over_the_seeds_both_finished():
     def result(method, seed, success):
-        return {"method": method, "value": 300, "seed": seed, "final_success": success, "teacher_success": 0.1,
+        return {"method": method, "value": 300, "seed": seed, "deployed": "switch", "final_success": success,
+                "final_mode_success": success, "teacher_success": 0.1, "teacher_mode_success": 0.1,
                 "offline_fraction": 0.5, "gradient_steps": 10, "wall_seconds": 1.0}
 
     study = {"param": "budget", "values": [300], "methods": ["crr", "r-crr"], "seeds": [0, 1, 2]}
@@ -178,23 +181,23 @@ def test_gaps_to_the_best_method_are_paired_over_the_seeds_both_finished():
     assert "-10.0 (1 seed)" in sweep_table(study, one_seed)
 
 
-def test_the_switch_gripper_block_ranks_the_methods_on_its_own_success():
-    def result(method, seed, success, switch):
-        return {"method": method, "value": 300, "seed": seed, "final_success": success, "teacher_success": 0.1,
-                "final_switch_success": switch, "teacher_switch_success": 0.6,
+def test_the_mode_block_ranks_the_methods_on_its_own_success():
+    def result(method, seed, success, mode):
+        return {"method": method, "value": 300, "seed": seed, "deployed": "switch", "final_success": success,
+                "teacher_success": 0.6, "final_mode_success": mode, "teacher_mode_success": 0.1,
                 "offline_fraction": 0.5, "gradient_steps": 10, "wall_seconds": 1.0}
 
     study = {"param": "budget", "values": [300], "methods": ["crr", "r-crr"], "seeds": [0, 1]}
     results = [result("crr", 0, 0.7, 0.7), result("crr", 1, 0.7, 0.7),
-               result("r-crr", 0, 0.5, 0.9), result("r-crr", 1, 0.5, 0.8)]
-    assert gaps_to_best(study, results)["crr budget=300"]["best"] == "crr"
-    switch = gaps_to_best(study, results, "final_switch_success")
-    assert switch["r-crr budget=300"]["best"] == "r-crr" and switch["crr budget=300"]["gap_mean"] == pytest.approx(-0.15)
+               result("r-crr", 0, 0.9, 0.5), result("r-crr", 1, 0.8, 0.5)]
+    assert gaps_to_best(study, results)["r-crr budget=300"]["best"] == "r-crr"
+    mode = gaps_to_best(study, results, "final_mode_success")
+    assert mode["crr budget=300"]["best"] == "crr" and mode["r-crr budget=300"]["gap_mean"] == pytest.approx(-0.2)
     table = sweep_table(study, results)
-    block = table.split("switch gripper rule")[1]
-    assert "85.0 ±" in block and "-15.0 ± 5.0" in block and "60.0% (seed 0)" in block
-    older = [{k: v for k, v in r.items() if "switch" not in k} for r in results]  # runs made before the rule
-    assert "switch gripper rule" not in sweep_table(study, older)
+    deployed, block = table.split("the mode controller")
+    assert "deployed controller (switch)" in deployed and "85.0 ±" in deployed and "-15.0 ± 5.0" in deployed
+    assert "-20.0 ± 0.0" in block and "teacher (switch)  60.0% (seed 0)" in block
+    assert "teacher (mode)  10.0% (seed 0)" in block and "gradient steps of each point" in block
 
 
 def test_a_new_studys_teacher_data_goes_under_it_and_an_older_study_keeps_its_cache(tmp_path):

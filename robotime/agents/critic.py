@@ -10,32 +10,33 @@ with Z' from the target critic, projected onto the support (Bellemare et al. 201
 ``rlax.categorical_l2_project``), and the loss is the cross-entropy of the online
 critic's logits to the projected target.
 
-Next action: ``num_next_action_samples`` actions are drawn from the current policy at s_{t+m}
+Next action: ``td_next_samples`` actions are drawn from the current policy at s_{t+m}
 and the target distribution is the mixture (mean of probabilities) of the target
 critic's distributions at those actions: a Monte Carlo estimate of
 E_{a' ~ pi}[Z'(s', a')], i.e. the return distribution of the current policy, with
 less variance than a single sample. The projection is linear in the probabilities,
 so projecting the mixture equals mixing the projections.
 
-With ``next_action="mode"`` the target bootstraps with the policy's mode a' = mode pi(. | s_{t+m})
+With ``td_next_action="mode"`` the target bootstraps with the policy's mode a' = mode pi(. | s_{t+m})
 instead: the critic then values the deterministic policy that is evaluated and deployed,
 not the sampled one the student acts with online (a sampled policy that hesitates moves
 on by chance, so to its critic waiting costs little).
 
 Target network: Polyak averaging ``target <- (1 - tau) target + tau online`` each step,
-or a periodic copy every ``period`` steps (``CriticConfig.target_update``).
+or a periodic copy every ``target_period`` steps (``CriticConfig.target_update``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import optax
 import rlax
+
+from robotime.settings import bad, check_choices, setting
 
 Array = jax.Array
 NEXT_ACTIONS = ("sampled", "mode")
@@ -43,31 +44,36 @@ NEXT_ACTIONS = ("sampled", "mode")
 
 @dataclass(frozen=True)
 class CriticConfig:
-    """Critic learning: next-action samples M and the target-network update rule.
+    """The critic's n-step TD target and its target network."""
 
-    ``next_action``: "sampled" (the paper's: M actions drawn from pi at s_{t+m}) or "mode"
-    (the deterministic policy's action there; M is then unused).
-    Defaults: M = 4; Polyak averaging with tau = 0.005 (a ~200-step time constant);
-    ``period`` applies when ``target_update == "periodic"``.
-    """
-
-    num_next_action_samples: int = 4
-    next_action: Literal["sampled", "mode"] = "sampled"
-    target_update: Literal["polyak", "periodic"] = "polyak"
-    tau: float = 0.005
-    period: int = 100
+    discount: float = setting(0.99, "the discount gamma of the critic's returns")
+    n_step: int = setting(
+        5, "the TD target bootstraps after this many steps of the stored episode, with no off-policy correction: 5 "
+           "(the paper's) for a reward only at success, 1 for a reward at every step")
+    td_next_action: str = setting(
+        "sampled", "the next action of the TD target: 'sampled' from the policy (the paper's; the critic values "
+                   "the sampled policy) or its 'mode' (the critic values the deterministic policy)", NEXT_ACTIONS)
+    td_next_samples: int = setting(4, "M: policy samples at the next state whose target distributions are mixed")
+    target_update: str = setting("polyak", "how the target critic follows the critic: 'polyak' averaging or a "
+                                           "'periodic' copy", ("polyak", "periodic"))
+    tau: float = setting(0.005, "Polyak rate of the target critic (a time constant of 1/tau steps)")
+    target_period: int = setting(100, "gradient steps between copies of a 'periodic' target critic")
+    ensemble: int = setting(1, "critics in the ensemble; the TD target comes from the lowest-valued of a random "
+                               "subset (ensemble_subset), the actor's weights from their mean (RLPD)")
+    ensemble_subset: int = setting(2, "members of the ensemble each TD target chooses among")
 
     def __post_init__(self) -> None:
-        if self.num_next_action_samples < 1:
-            raise ValueError(f"num_next_action_samples must be >= 1; got {self.num_next_action_samples}")
-        if self.next_action not in NEXT_ACTIONS:
-            raise ValueError(f"next_action must be one of {NEXT_ACTIONS}; got {self.next_action!r}")
-        if self.target_update not in ("polyak", "periodic"):
-            raise ValueError(f"target_update must be 'polyak' or 'periodic'; got {self.target_update!r}")
-        if self.target_update == "polyak" and not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1]; got {self.tau}")
-        if self.target_update == "periodic" and self.period < 1:
-            raise ValueError(f"period must be >= 1; got {self.period}")
+        check_choices(self)
+        if self.ensemble < 1 or not 1 <= self.ensemble_subset <= max(self.ensemble, 2):
+            raise bad(self, "ensemble_subset" if self.ensemble >= 1 else "ensemble",
+                      "the ensemble has at least 1 member, and a target chooses among 1 to all of them")
+        if not 0.0 < self.discount < 1.0:
+            raise bad(self, "discount", "must lie in (0, 1)")
+        for name in ("n_step", "td_next_samples", "target_period"):
+            if getattr(self, name) < 1:
+                raise bad(self, name, "must be a positive integer")
+        if not 0.0 < self.tau <= 1.0:
+            raise bad(self, "tau", "must lie in (0, 1]")
 
 
 def return_support(reward_min: float, reward_max: float, discount: float) -> tuple[float, float]:
@@ -89,6 +95,23 @@ def _decimal(x: float) -> Fraction:
 def mixture_probs(logits: Array) -> Array:
     """Probabilities of the equal-weight mixture of categoricals: ``(..., M, A) -> (..., A)``."""
     return jnp.mean(jax.nn.softmax(logits, axis=-1), axis=-2)
+
+
+def ensemble_target_probs(atoms: Array, next_probs: Array, key: Array, subset: int) -> tuple[Array, Array]:
+    """The ensemble's next-state distribution for each transition: among ``subset`` members
+    drawn at random (without replacement) per transition, the one whose distribution has the
+    lowest expected value. RLPD's clipped target (the minimum over a random subset of the
+    critics' values) applied to distributions: the chosen member's whole distribution, so
+    the target stays a distribution whose mean is that minimum.
+
+    ``next_probs (E, B, A)`` -> ``(probs (B, A), chosen member (B,))``."""
+    members, batch = next_probs.shape[0], next_probs.shape[1]
+    subset = min(subset, members)
+    drawn = jnp.argsort(jax.random.uniform(key, (batch, members)), axis=-1)[:, :subset]  # (B, subset)
+    values = jnp.sum(next_probs * atoms, axis=-1).T  # (B, E)
+    lowest = jnp.argmin(jnp.take_along_axis(values, drawn, axis=-1), axis=-1)
+    chosen = jnp.take_along_axis(drawn, lowest[:, None], axis=-1)[:, 0]
+    return next_probs[chosen, jnp.arange(batch)], chosen
 
 
 def n_step_target(atoms: Array, returns: Array, bootstrap_discount: Array, next_probs: Array) -> Array:
@@ -115,8 +138,9 @@ def categorical_td_loss(
 ) -> Array:
     """Per-transition n-step categorical TD loss (cross-entropy to the projected target).
 
-    ``q_logits (B, A)`` of the online critic at (s_t, a_t); ``next_probs (B, A)``, the
-    target distribution at s_{t+m} (``mixture_probs`` of the target critic over next actions).
+    ``q_logits (..., B, A)`` of the online critic (or of each ensemble member) at (s_t, a_t);
+    ``next_probs (B, A)``, the target distribution at s_{t+m} (``mixture_probs`` of the target
+    critic over next actions) -> ``(..., B)``.
     """
     target = n_step_target(atoms, returns, bootstrap_discount, next_probs)
     return optax.softmax_cross_entropy(q_logits, jax.lax.stop_gradient(target))
@@ -126,4 +150,4 @@ def update_target(online: optax.Params, target: optax.Params, step: Array, confi
     """New target parameters after optimisation step ``step`` (1-based)."""
     if config.target_update == "polyak":
         return optax.incremental_update(online, target, config.tau)
-    return optax.periodic_update(online, target, step, config.period)
+    return optax.periodic_update(online, target, step, config.target_period)

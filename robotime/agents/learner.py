@@ -7,7 +7,7 @@ jit-compiled ``update(state, batch, rng) -> (state, metrics)`` that, in one pass
 2. (methods with a critic) encodes the states once with the critic, takes the n-step
    categorical TD loss of the batch actions against the target critic at
    ``next_obs`` with next actions sampled from the current policy, or its mode
-   (``CriticConfig.next_action``; critic.py),
+   (``CriticConfig.td_next_action``; critic.py),
 3. draws the method's prior actions (methods.py), evaluates the critic head on them
    (and, for "advantage" weights, on N current-policy samples for the baseline) with
    the state encoding reused, turns Q-values into weights (objective.py),
@@ -52,36 +52,41 @@ from robotime.agents.networks import (
     sample_actions,
 )
 from robotime.agents.objective import eqw_loss, eqw_weights
+from robotime.settings import bad, derived, setting
 
 Array = jax.Array
 Params = Any
 CHECKPOINT_FORMAT = 2
 
 
+PAPER_SCHEDULE_STEPS = 1_100_000  # AWAC's schedule in the paper (methods.AwacSchedule)
+
+
 @dataclass(frozen=True)
 class LearnerConfig:
-    """Learner hyper-parameters. The method's own (beta, eta, ...) live in its ``Method`` row.
+    """The learner's optimisers and samples.
 
-    ``num_action_samples``: N, samples per state of a sampled prior and of the
-    current policy for the "advantage" baseline. ``schedule_steps``: the number of
-    updates that progress 1.0 of a scheduled method (AWAC) stands for; the default is
-    the paper's 1.1M-step schedule.
-    """
+    With its parts: the networks, the critic's TD target and MPO's duals. The method's own
+    settings (beta, eta, ...) live in its ``Method`` row."""
 
     network: NetworkConfig = field(default_factory=NetworkConfig)
     critic: critic_lib.CriticConfig = field(default_factory=critic_lib.CriticConfig)
     mpo: mpo.MpoConfig = field(default_factory=mpo.MpoConfig)
-    actor_learning_rate: float = 1e-4
-    critic_learning_rate: float = 1e-4
-    max_grad_norm: float = 40.0
-    num_action_samples: int = 20
-    schedule_steps: int = 1_100_000
+    actor_lr: float = setting(3e-4, "Adam learning rate of the actor")
+    critic_lr: float = setting(3e-4, "Adam learning rate of the critic")
+    max_grad_norm: float = setting(40.0, "each network's gradient norm is clipped to this")
+    num_samples: int = setting(20, "N: samples per state of a sampled prior and of the current policy for the "
+                                   "advantage baseline")
+    schedule_steps: int = derived(PAPER_SCHEDULE_STEPS, "the updates that progress 1.0 of a scheduled method "
+                                                        "(AWAC) stands for")
 
     def __post_init__(self) -> None:
-        if min(self.actor_learning_rate, self.critic_learning_rate, self.max_grad_norm) <= 0.0:
-            raise ValueError("learning rates and max_grad_norm must be positive")
-        if self.num_action_samples < 1 or self.schedule_steps < 1:
-            raise ValueError("num_action_samples and schedule_steps must be >= 1")
+        for name in ("actor_lr", "critic_lr", "max_grad_norm"):
+            if getattr(self, name) <= 0.0:
+                raise bad(self, name, "must be positive")
+        for name in ("num_samples", "schedule_steps"):
+            if getattr(self, name) < 1:
+                raise bad(self, name, "must be a positive integer")
 
 
 class LearnerState(NamedTuple):
@@ -149,10 +154,11 @@ class Learner:
         self.layout = self.config.network.action
         self.actor = Actor(self.spec, self.config.network)
         self.critic = Critic(self.spec, self.config.network)
-        self._actor_opt = _optimizer(self.config.actor_learning_rate, self.config.max_grad_norm)
-        self._critic_opt = _optimizer(self.config.critic_learning_rate, self.config.max_grad_norm)
-        self._dual_opt = optax.adam(self.config.mpo.dual_learning_rate)
+        self._actor_opt = _optimizer(self.config.actor_lr, self.config.max_grad_norm)
+        self._critic_opt = _optimizer(self.config.critic_lr, self.config.max_grad_norm)
+        self._dual_opt = optax.adam(self.config.mpo.mpo_dual_lr)
         self.update = jax.jit(self._update)
+        self.update_many = jax.jit(self._update_many)
         self.act = jax.jit(self._act)
         self.mode_action = jax.jit(self._mode_action)
         self.distribution = jax.jit(self._distribution)
@@ -163,7 +169,13 @@ class Learner:
         actor_params = self.actor.init(actor_key, obs)
         critic_params = target = critic_opt_state = None
         if self.method.needs_critic:
-            critic_params = self.critic.init(critic_key, obs, jnp.zeros((1, 1, self.layout.action_dims)))
+            actions = jnp.zeros((1, 1, self.layout.action_dims))
+            members = self.config.critic.ensemble
+            if members == 1:
+                critic_params = self.critic.init(critic_key, obs, actions)
+            else:  # one set of parameters per member, stacked on a leading axis
+                critic_params = jax.vmap(lambda k: self.critic.init(k, obs, actions))(
+                    jax.random.split(critic_key, members))
             target = jax.tree.map(jnp.copy, critic_params)
             critic_opt_state = self._critic_opt.init(critic_params)
         target_actor = jax.tree.map(jnp.copy, actor_params) if self.method.needs_target_actor else None
@@ -182,6 +194,19 @@ class Learner:
             duals=duals,
             dual_opt_state=dual_opt_state,
         )
+
+    # ---------------------------------------------------------------- the critic ensemble
+    def _encode(self, critic_params: Params, obs: Mapping[str, Array]) -> Array:
+        """Each member's state encoding, ``(E, B, F)`` (E = 1 without an ensemble)."""
+        if self.config.critic.ensemble == 1:
+            return self.critic.apply(critic_params, obs, method=Critic.encode)[None]
+        return jax.vmap(lambda p: self.critic.apply(p, obs, method=Critic.encode))(critic_params)
+
+    def _head(self, critic_params: Params, features: Array, actions: Array) -> Array:
+        """Each member's logits at ``actions (B, K, action_dims)``: ``(E, B, K, A)``."""
+        if self.config.critic.ensemble == 1:
+            return self.critic.apply(critic_params, features[0], actions, method=Critic.head)[None]
+        return jax.vmap(lambda p, f: self.critic.apply(p, f, actions, method=Critic.head))(critic_params, features)
 
     # ---------------------------------------------------------------- acting
     def _act(self, actor_params: Params, obs: Mapping[str, Array], rng: Array) -> tuple[Array, dict[str, Array]]:
@@ -231,7 +256,7 @@ class Learner:
         """
         self._check_batch(batch)
         method, cfg = self.method, self.config
-        n = cfg.num_action_samples
+        n = cfg.num_samples
         eta = method.temperature_at(state.step / cfg.schedule_steps, xp=jnp)
         next_key, prior_key, baseline_key = jax.random.split(rng, 3)
         sg = jax.lax.stop_gradient
@@ -248,26 +273,33 @@ class Learner:
             critic_loss = jnp.zeros(())
             weights = jnp.ones(prior_actions.shape[:-1])
             if method.needs_critic:
-                features = self.critic.apply(critic_params, batch["obs"], method=Critic.encode)
-                q_logits = self.critic.apply(critic_params, features, batch["actions"][:, None], method=Critic.head)
+                features = self._encode(critic_params, batch["obs"])
+                q_logits = self._head(critic_params, features, batch["actions"][:, None])[:, :, 0]  # (E, B, A)
                 next_policy = self.actor.apply(sg(actor_params), batch["next_obs"])
-                if cfg.critic.next_action == "mode":
+                if cfg.critic.td_next_action == "mode":
                     next_actions = distributions.mode(next_policy, xp=jnp)[:, None]
                 else:
-                    next_actions = sample_actions(next_policy, next_key, cfg.critic.num_next_action_samples)
-                next_logits = self.critic.apply(state.target_critic_params, batch["next_obs"], next_actions)
-                next_probs = critic_lib.mixture_probs(next_logits)
-                critic_loss = jnp.mean(critic_lib.categorical_td_loss(
-                    self.atoms, q_logits[:, 0], batch["returns"], batch["bootstrap_discount"], next_probs))
+                    next_actions = sample_actions(next_policy, next_key, cfg.critic.td_next_samples)
+                target_params = state.target_critic_params
+                next_logits = self._head(target_params, self._encode(target_params, batch["next_obs"]), next_actions)
+                next_probs = critic_lib.mixture_probs(next_logits)  # (E, B, A)
+                if cfg.critic.ensemble == 1:
+                    next_probs = next_probs[0]
+                else:
+                    next_probs, _ = critic_lib.ensemble_target_probs(self.atoms, next_probs, jax.random.fold_in(rng, 1),
+                                                                      cfg.critic.ensemble_subset)
+                critic_loss = jnp.mean(critic_lib.categorical_td_loss(  # each member's, to the one target
+                    self.atoms, q_logits, batch["returns"], batch["bootstrap_discount"], next_probs))
                 metrics["td_clipped"] = jnp.mean(critic_lib.clipped_target_mass(
                     self.atoms, batch["returns"], batch["bootstrap_discount"], next_probs))
                 scored = prior_actions
                 if method.weight == "advantage":
                     # The baseline is the value of the policy the critic evaluates: E_pi Q, or Q at the mode.
-                    baseline = (distributions.mode(sg(policy), xp=jnp)[:, None] if cfg.critic.next_action == "mode"
+                    baseline = (distributions.mode(sg(policy), xp=jnp)[:, None] if cfg.critic.td_next_action == "mode"
                                 else sample_actions(sg(policy), baseline_key, n))
                     scored = jnp.concatenate([prior_actions, baseline], axis=1)
-                q = expected_q(self.critic.apply(sg(critic_params), sg(features), scored, method=Critic.head), self.atoms)
+                # The actor's Q: the members' mean (their only member without an ensemble).
+                q = jnp.mean(expected_q(self._head(sg(critic_params), sg(features), scored), self.atoms), axis=0)
                 k = prior_actions.shape[1]
                 metrics |= {"critic_loss": critic_loss, "q_mean": jnp.mean(expected_q(q_logits, self.atoms))}
                 if method.kl_constrained:
@@ -316,6 +348,16 @@ class Learner:
             )
             metrics["critic_grad_norm"] = optax.tree.norm(critic_grads)
         return new_state, metrics
+
+    def _update_many(self, state: LearnerState, batches: Mapping[str, Any], rngs: Array
+                     ) -> tuple[LearnerState, dict[str, Array]]:
+        """k gradient steps in one compiled call: ``update`` scanned over ``batches`` (each
+        entry with a leading axis k) and ``rngs (k, 2)``; the metrics are the last step's."""
+        def step(carry: LearnerState, inputs: tuple[Mapping[str, Any], Array]) -> tuple[LearnerState, dict]:
+            return self._update(carry, *inputs)
+
+        state, metrics = jax.lax.scan(step, state, (batches, rngs))
+        return state, jax.tree.map(lambda m: m[-1], metrics)
 
     # ---------------------------------------------------------------- checkpoints
     def _identity(self) -> str:

@@ -14,7 +14,7 @@ target policy pi_k (mean mu_k, std sigma_k, gripper logits l_k):
 - KL_mean = KL(N(mu_k, sigma_k) || N(mu_theta, sigma_k)) = (mu_theta - mu_k)^2 / (2 sigma_k^2),
   KL_std = KL(N(mu_k, sigma_k) || N(mu_k, sigma_theta))
          = log(sigma_theta / sigma_k) + sigma_k^2 / (2 sigma_theta^2) - 1/2,
-  each per arm dimension (``per_dimension``) or summed, and
+  each per arm dimension (``mpo_per_dimension``) or summed, and
   KL_gripper = KL(Cat(l_k) || Cat(l_theta)) for the gripper, which has no decoupling
   (an action layout without a gripper has no gripper term and no gripper constraint);
 - each KL has its own Lagrange multiplier alpha, learned by the dual
@@ -27,6 +27,7 @@ unconstrained and projected with softplus.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Mapping, NamedTuple
 
@@ -35,6 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 import rlax
 
+from robotime.settings import bad, setting
+
 Array = jax.Array
 LOG_2PI = float(np.log(2.0 * np.pi))
 MIN_DUAL = 1e-8
@@ -42,30 +45,31 @@ MIN_DUAL = 1e-8
 
 @dataclass(frozen=True)
 class MpoConfig:
-    """Bounds and initial values of MPO's dual variables.
+    """Bounds and initial values of MPO's dual variables (MPO and R-MPO).
 
-    Defaults are those of DeepMind's JAX MPO: epsilon = 0.1 (E-step), epsilon_mean =
-    0.0025, epsilon_std = 1e-6, per-dimension arm constraints, initial temperature 10,
-    alpha_mean 10, alpha_std 1000, dual learning rate 1e-2. The gripper bound (not in the
-    reference, whose actions are all Gaussian) defaults to epsilon_mean.
+    The bounds and initial values are DeepMind's JAX MPO's, except the std's: there its
+    bound is 1e-6 and its multiplier starts at 1000, made for runs of 10^6 updates; the
+    multiplier learns by Adam at the dual learning rate, about 0.01 per update, so from
+    1000 it pins the std at its initial value through any run of robotime's length. The
+    gripper bound (not in the reference, whose actions are all Gaussian) is the mean's.
     """
 
-    epsilon: float = 0.1
-    epsilon_mean: float = 0.0025
-    epsilon_std: float = 1e-6
-    epsilon_gripper: float = 0.0025
-    per_dimension: bool = True
-    init_temperature: float = 10.0
-    init_alpha_mean: float = 10.0
-    init_alpha_std: float = 1000.0
-    init_alpha_gripper: float = 10.0
-    dual_learning_rate: float = 1e-2
+    mpo_epsilon: float = setting(0.1, "KL bound of the E-step")
+    mpo_epsilon_mean: float = setting(0.0025, "per-dimension KL bound of the arm mean's trust region to the "
+                                              "target policy")
+    mpo_epsilon_std: float = setting(1e-3, "per-dimension KL bound of the arm std's trust region")
+    mpo_epsilon_gripper: float = setting(0.0025, "KL bound of the gripper's trust region")
+    mpo_per_dimension: bool = setting(True, "one arm constraint per action dimension (else one for their sum)")
+    mpo_init_temperature: float = setting(10.0, "initial E-step temperature")
+    mpo_init_alpha_mean: float = setting(10.0, "initial Lagrange multiplier of the mean's bound")
+    mpo_init_alpha_std: float = setting(10.0, "initial Lagrange multiplier of the std's bound")
+    mpo_init_alpha_gripper: float = setting(10.0, "initial Lagrange multiplier of the gripper's bound")
+    mpo_dual_lr: float = setting(1e-2, "Adam learning rate of the dual variables")
 
     def __post_init__(self) -> None:
-        bounds = (self.epsilon, self.epsilon_mean, self.epsilon_std, self.epsilon_gripper)
-        inits = (self.init_temperature, self.init_alpha_mean, self.init_alpha_std, self.init_alpha_gripper)
-        if min(bounds) <= 0.0 or min(inits) <= 0.0 or self.dual_learning_rate <= 0.0:
-            raise ValueError("MPO's KL bounds, initial dual values and dual learning rate must be positive")
+        for f in dataclasses.fields(self):
+            if f.name != "mpo_per_dimension" and getattr(self, f.name) <= 0.0:
+                raise bad(self, f.name, "KL bounds, initial multipliers and the dual learning rate must be positive")
 
 
 class MpoDuals(NamedTuple):
@@ -87,12 +91,12 @@ def _project(x: Array) -> Array:
 
 
 def init_duals(config: MpoConfig, arm_dims: int) -> MpoDuals:
-    shape = (arm_dims,) if config.per_dimension else ()
+    shape = (arm_dims,) if config.mpo_per_dimension else ()
     return MpoDuals(
-        temperature=jnp.asarray(_softplus_inverse(config.init_temperature), jnp.float32),
-        alpha_mean=jnp.full(shape, _softplus_inverse(config.init_alpha_mean), jnp.float32),
-        alpha_std=jnp.full(shape, _softplus_inverse(config.init_alpha_std), jnp.float32),
-        alpha_gripper=jnp.asarray(_softplus_inverse(config.init_alpha_gripper), jnp.float32),
+        temperature=jnp.asarray(_softplus_inverse(config.mpo_init_temperature), jnp.float32),
+        alpha_mean=jnp.full(shape, _softplus_inverse(config.mpo_init_alpha_mean), jnp.float32),
+        alpha_std=jnp.full(shape, _softplus_inverse(config.mpo_init_alpha_std), jnp.float32),
+        alpha_gripper=jnp.asarray(_softplus_inverse(config.mpo_init_alpha_gripper), jnp.float32),
     )
 
 
@@ -156,20 +160,20 @@ def mpo_loss(
     """
     target = jax.tree.map(jax.lax.stop_gradient, dict(target))
     kl_mean, kl_std, kl_gripper = decoupled_kls(online, target)
-    if not config.per_dimension:
+    if not config.mpo_per_dimension:
         kl_mean, kl_std = jnp.sum(kl_mean, -1), jnp.sum(kl_std, -1)
     f32 = jnp.float32
     constraints = [
-        (kl_mean, rlax.LagrangePenalty(duals.alpha_mean, jnp.asarray(config.epsilon_mean, f32), config.per_dimension)),
-        (kl_std, rlax.LagrangePenalty(duals.alpha_std, jnp.asarray(config.epsilon_std, f32), config.per_dimension)),
+        (kl_mean, rlax.LagrangePenalty(duals.alpha_mean, jnp.asarray(config.mpo_epsilon_mean, f32), config.mpo_per_dimension)),
+        (kl_std, rlax.LagrangePenalty(duals.alpha_std, jnp.asarray(config.mpo_epsilon_std, f32), config.mpo_per_dimension)),
     ]
     if online["gripper_logits"].shape[-1]:
         constraints.append((kl_gripper, rlax.LagrangePenalty(duals.alpha_gripper,
-                                                             jnp.asarray(config.epsilon_gripper, f32))))
+                                                             jnp.asarray(config.mpo_epsilon_gripper, f32))))
     loss, out = rlax.mpo_loss(
         sample_log_probs=decoupled_log_probs(online, target, prior_actions),
         sample_q_values=jax.lax.stop_gradient(q_prior),
-        temperature_constraint=rlax.LagrangePenalty(duals.temperature, jnp.asarray(config.epsilon, f32)),
+        temperature_constraint=rlax.LagrangePenalty(duals.temperature, jnp.asarray(config.mpo_epsilon, f32)),
         kl_constraints=constraints,
         projection_operator=_project,
         sample_axis=1,
@@ -180,8 +184,8 @@ def mpo_loss(
     metrics = {
         "temperature": temperature(duals),
         "e_step_kl": jnp.mean(e_step_kl),
-        "kl_mean": jnp.mean(jnp.sum(kl_mean, -1) if config.per_dimension else kl_mean),
-        "kl_std": jnp.mean(jnp.sum(kl_std, -1) if config.per_dimension else kl_std),
+        "kl_mean": jnp.mean(jnp.sum(kl_mean, -1) if config.mpo_per_dimension else kl_mean),
+        "kl_std": jnp.mean(jnp.sum(kl_std, -1) if config.mpo_per_dimension else kl_std),
         "kl_gripper": jnp.mean(kl_gripper),
         "alpha_mean": jnp.mean(_project(duals.alpha_mean)),
         "alpha_std": jnp.mean(_project(duals.alpha_std)),

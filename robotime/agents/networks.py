@@ -17,9 +17,9 @@ inside the action bounds [-1, 1]; ``std = min_std + softplus(. + c)`` with ``c``
 so that the initial std is ``init_std``; two gripper logits, or none for a layout
 without a gripper (``NetworkConfig.action``).
 
-Critic head: logits over a categorical support of ``num_atoms`` atoms in
-[v_min, v_max]. The state is encoded once, ``(B, F)``, and the head is evaluated on
-``K`` actions per state, ``(B, K, action_dims) -> (B, K, num_atoms)``. Its first layer is a dense
+Critic head: logits over a categorical support of ``critic_atoms`` atoms in
+[critic_v_min, critic_v_max]. The state is encoded once, ``(B, F)``, and the head is evaluated on
+``K`` actions per state, ``(B, K, action_dims) -> (B, K, critic_atoms)``. Its first layer is a dense
 layer on ``concat(features, action)`` written as ``W_s f + W_a a`` so that the state
 part is computed once per state, not once per action. The head is where most of an
 update's time goes (B x (1 + N + M) rows: batch action, N prior samples, M next
@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from robotime.distributions import STACKING, ActionLayout
+from robotime.settings import bad, derived, setting
 
 Array = jax.Array
 DistParams = dict[str, Array]
@@ -114,52 +115,64 @@ def dummy_obs(spec: ObsSpec, batch: int = 1) -> dict[str, Array]:
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """Sizes of actor and critic (each has its own encoder with these sizes).
+    """The networks: actor and critic sizes and the critic's support.
 
-    ``hidden_sizes``: the layer-norm MLP fusing the observation; ``critic_head_sizes``:
-    the action-dependent critic layers; ``camera_channels``: stride-2 3x3 convs per
-    camera (64x64 -> 4x4 with four), then a dense layer of ``camera_features``;
-    ``min_std`` / ``init_std``: floor and initial value of the arm std;
-    ``v_min``, ``v_max``, ``num_atoms``: the critic's categorical support; ``action``: the
-    action layout the actor's head speaks.
-    """
+    Actor and critic each have their own encoder of these sizes; the critic's categorical
+    support spans [critic_v_min, critic_v_max]; ``action`` is the layout the actor's head
+    speaks, the environment's."""
 
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    critic_head_sizes: tuple[int, ...] = (128,)
-    camera_channels: tuple[int, ...] = (16, 32, 32, 32)
-    camera_features: int = 64
-    min_std: float = 1e-2
-    init_std: float = 0.5
-    v_min: float = 0.0
-    v_max: float = 100.0
-    num_atoms: int = 48
-    action: ActionLayout = STACKING
+    hidden: tuple[int, ...] = setting((256, 256), "layer sizes of each network's observation MLP")
+    critic_head: tuple[int, ...] = setting(
+        (128,), "layer sizes of the critic's action-dependent head, after the observation MLP (the action enters "
+                "at its first layer)")
+    camera_channels: tuple[int, ...] = setting(
+        (16, 32, 32, 32), "channels of the stride-2 3x3 convs per camera of a vision student (64x64 -> 4x4 with four)")
+    camera_features: int = setting(64, "width of the dense layer after each camera's convs")
+    min_std: float = setting(1e-2, "floor of the policy's arm std")
+    init_std: float = setting(0.5, "the policy's arm std at initialisation")
+    critic_v_min: float | None = setting(
+        None, "lower end of the critic's return support (None: derived from the env's reward_range and the "
+              "discount; returns outside the support are clipped, the clipped share logged as td_clipped)")
+    critic_v_max: float | None = setting(None, "upper end of the critic's return support (None: derived likewise)")
+    critic_atoms: int = setting(48, "atoms of the critic's categorical support, evenly spaced over it")
+    critic_layer_norm: bool = setting(False, "LayerNorm before every activation of the critic, not only its first "
+                                             "(RLPD's; it bounds the values the critic extrapolates to)")
+    action: ActionLayout = derived(STACKING, "the action layout of the environment")
 
     def __post_init__(self) -> None:
-        if not self.hidden_sizes or not self.critic_head_sizes:
-            raise ValueError("hidden_sizes and critic_head_sizes need at least one layer each")
+        for name in ("hidden", "critic_head", "camera_channels"):
+            sizes = getattr(self, name)
+            if not isinstance(sizes, tuple) or not sizes or min(sizes) < 1:
+                raise bad(self, name, "layer sizes: at least one, each a positive integer")
         if not 0.0 < self.min_std < self.init_std:
-            raise ValueError(f"need 0 < min_std < init_std; got {self.min_std}, {self.init_std}")
-        if not self.v_max > self.v_min:
-            raise ValueError(f"need v_max > v_min; got [{self.v_min}, {self.v_max}]")
-        if self.num_atoms < 2:
-            raise ValueError(f"num_atoms must be >= 2; got {self.num_atoms}")
+            raise bad(self, "min_std", f"need 0 < min_std < init_std={self.init_std}")
+        if None not in (self.critic_v_min, self.critic_v_max) and not self.critic_v_max > self.critic_v_min:
+            raise bad(self, "critic_v_max", f"the critic's support must be an interval: above critic_v_min="
+                                            f"{self.critic_v_min}")
+        if self.critic_atoms < 2:
+            raise bad(self, "critic_atoms", "the critic's support needs at least 2 atoms")
 
     def atoms(self) -> Array:
-        """The categorical support of the critic, ``(num_atoms,)``."""
-        return jnp.linspace(self.v_min, self.v_max, self.num_atoms, dtype=jnp.float32)
+        """The categorical support of the critic, ``(critic_atoms,)``; both ends must be set."""
+        if None in (self.critic_v_min, self.critic_v_max):
+            raise ValueError("the critic's support has an end left None: robotime.run.contract.critic_support "
+                             "derives it from the environment")
+        return jnp.linspace(self.critic_v_min, self.critic_v_max, self.critic_atoms, dtype=jnp.float32)
 
 
 class LayerNormMLP(nn.Module):
-    """Dense -> LayerNorm -> tanh, then (Dense -> elu) for each further size."""
+    """Dense -> LayerNorm -> tanh, then (Dense -> elu) for each further size, with a
+    LayerNorm before each elu too where ``every_layer``."""
 
     sizes: tuple[int, ...]
+    every_layer: bool = False
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
         x = jnp.tanh(nn.LayerNorm()(nn.Dense(self.sizes[0])(x)))
         for size in self.sizes[1:]:
-            x = nn.elu(nn.Dense(size)(x))
+            x = nn.Dense(size)(x)
+            x = nn.elu(nn.LayerNorm()(x) if self.every_layer else x)
         return x
 
 
@@ -181,6 +194,7 @@ class CameraEncoder(nn.Module):
 class ObservationEncoder(nn.Module):
     spec: ObsSpec
     config: NetworkConfig
+    every_layer_norm: bool = False
 
     @nn.compact
     def __call__(self, obs: Mapping[str, Array]) -> Array:
@@ -190,7 +204,7 @@ class ObservationEncoder(nn.Module):
             if f.is_image
         ]
         parts += [obs[f.key].astype(jnp.float32) for f in self.spec if not f.is_image]
-        return LayerNormMLP(self.config.hidden_sizes)(jnp.concatenate(parts, axis=-1))
+        return LayerNormMLP(self.config.hidden, self.every_layer_norm)(jnp.concatenate(parts, axis=-1))
 
 
 class Actor(nn.Module):
@@ -219,20 +233,21 @@ class Critic(nn.Module):
     config: NetworkConfig
 
     def setup(self) -> None:
-        sizes = self.config.critic_head_sizes
-        self.encoder = ObservationEncoder(self.spec, self.config)
+        sizes, norm = self.config.critic_head, self.config.critic_layer_norm
+        self.encoder = ObservationEncoder(self.spec, self.config, norm)
         self.state_in = nn.Dense(sizes[0])
         self.action_in = nn.Dense(sizes[0], use_bias=False)
         self.hidden = [nn.Dense(size) for size in sizes[1:]]
-        self.out = nn.Dense(self.config.num_atoms)
+        self.norms = [nn.LayerNorm() for _ in sizes] if norm else [lambda x: x for _ in sizes]
+        self.out = nn.Dense(self.config.critic_atoms)
 
     def encode(self, obs: Mapping[str, Array]) -> Array:
         return self.encoder(obs)
 
     def head(self, features: Array, actions: Array) -> Array:
-        x = nn.relu(self.state_in(features)[:, None, :] + self.action_in(actions))
-        for layer in self.hidden:
-            x = nn.relu(layer(x))
+        x = nn.relu(self.norms[0](self.state_in(features)[:, None, :] + self.action_in(actions)))
+        for layer, norm in zip(self.hidden, self.norms[1:]):
+            x = nn.relu(norm(layer(x)))
         return self.out(x)
 
     def __call__(self, obs: Mapping[str, Array], actions: Array) -> Array:

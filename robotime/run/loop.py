@@ -31,6 +31,7 @@ from typing import Any
 
 import gymnasium as gym
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tensorboardX import SummaryWriter
 
@@ -48,6 +49,8 @@ from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
 from robotime.run.contract import action_layout, check_env, critic_support, episode_limit
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
+from robotime.run.names import check_names
+from robotime.run.results import CONTROLLERS, controller_fields, deployed_controller, redeploy, upgrade_result
 from robotime.run.student import build_learner, student_actor, student_keys, student_view
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
@@ -56,7 +59,6 @@ from robotime.teachers.registry import make_teacher, teacher_key, teacher_versio
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
 REPORT_EVERY = 200  # gradient steps between training reports (metrics.jsonl) and divergence checks
-ACTING_RULES = {"mode": "argmax", "switch": "switch"}  # deterministic ways to act: their gripper rule
 
 
 def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
@@ -121,6 +123,7 @@ class Run:
         if config.actors and (self.custom_env or self.custom_teacher):
             raise ConfigError("actors build the run's environment and teacher in their own processes, which a "
                               "user's env or teacher object cannot reach: use RunConfig.actors=0 with them")
+        check_names(config, task=not self.custom_env, teacher=not self.custom_teacher)
         data_mode = OBS_MODE_OF_DATA[config.obs_mode]
         # A user's environment is checked against the contract (run/contract.py) before anything is collected.
         self.env = check_env(env) if env is not None else make_env(
@@ -133,6 +136,7 @@ class Run:
         if config.student_previous_action == "gripper" and not action_layout(self.env).gripper:
             raise ConfigError("student_previous_action='gripper' needs a gripper, and the environment's actions have "
                               "none: use 'all' or 'none'")
+        self.deployed = deployed_controller(config.deploy, action_layout(self.env))
         self.normalizer: ObsNormalizer | None = None
         self._check_directory()
 
@@ -145,7 +149,7 @@ class Run:
             stored, given = (dataclasses.replace(c, beta=c.method_row().beta)
                              for c in (RunConfig.load(path), self.config))
             if stored != given:
-                diff = {k: (v, given.to_dict()[k]) for k, v in stored.to_dict().items() if v != given.to_dict()[k]}
+                diff = {k: (v, given.settings()[k]) for k, v in stored.settings().items() if v != given.settings()[k]}
                 raise ConfigError(f"{self.out} holds another run (fields differ, stored vs given: {diff}); "
                                   "resume it with the same settings or choose another --out")
         else:
@@ -192,15 +196,15 @@ class Run:
             params = learner.distribution(state.actor_params, self._student_obs(obs))
             return ActionDistribution.from_params(jax.device_get(params))
 
-        policy = sampled if acting == "sampled" else DeterministicController(distribution, ACTING_RULES[acting])
+        policy = sampled if acting == "sampled" else DeterministicController(distribution, CONTROLLERS[acting])
         return evaluate(self.eval_env, policy, episodes, seed=self.config.seed, description=label,
                         show_progress=self.show_progress)
 
     def _teacher_success(self, acting: str = "mode") -> EvalResult:
         """The teacher under the same evaluation (same seeds and episodes, its mode arm and
-        the gripper by ``ACTING_RULES[acting]``), cached."""
+        the gripper by ``CONTROLLERS[acting]``), cached."""
         c = self.config
-        rule = ACTING_RULES[acting]
+        rule = CONTROLLERS[acting]
         cache = None if self.custom_env or self.custom_teacher else (
             Path(c.dataset_cache)
             / f"teacher-eval-{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}"
@@ -390,27 +394,24 @@ class Run:
         return c.offline_updates if self.method.trains_offline_updates else c.warmup_updates
 
     def _final_evaluation(self, s: _Session) -> dict[str, Any]:
-        """The student's mode, sampled and (with a gripper) switch-gripper policies and the
-        teacher's, on the same evaluation episodes; result.json."""
+        """The student's deterministic controllers (the mode, and with a gripper the switch
+        rule) and sampled actions, and the teacher's controllers, on the same evaluation
+        episodes; the deployed controller's are the result's success (run/results.py)."""
         c, m = self.config, self.method
-        final = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval")
-        s.recorder.eval(s.progress.gradient_steps, s.used, len(s.online_eps), final)
+        controllers = ("mode", "switch") if action_layout(self.env).gripper else ("mode",)
+        students = {name: self._evaluate(s.learner, s.state, c.eval_episodes, f"final eval, {name}", acting=name)
+                    for name in controllers}
+        teachers = {name: self._teacher_success(name) for name in controllers}
+        deployed = self.deployed
+        s.recorder.eval(s.progress.gradient_steps, s.used, len(s.online_eps), students[deployed])
         sampled = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, sampled actions", acting="sampled")
-        teacher = self._teacher_success()
-        switch = {}  # the switch rule is the mode where there is no gripper
-        if action_layout(self.env).gripper:
-            switch = switch_fields(self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, switch gripper",
-                                                  acting="switch"), self._teacher_success("switch"))
         online_eps = s.online_eps
         result = {
             "method": m.name, **self._what_ran(),
             "obs_mode": c.obs_mode, "budget": c.budget, "offline_fraction": c.offline_fraction, "seed": c.seed,
             "beta": m.beta, "gripper_beta": m.gripper_beta, "eta": c.eta,
-            "final_success": final.success, "success_ci95": list(final.ci95),
-            "final_any_step_success": final.any_step_success, "eval_episodes": final.episodes,
+            **controller_fields(deployed, students, teachers), "eval_episodes": c.eval_episodes,
             "final_sampled_success": sampled.success, "final_sampled_ci95": list(sampled.ci95),
-            "teacher_success": teacher.success, "teacher_ci95": list(teacher.ci95),
-            **switch,
             "episodes_used": s.used, "offline_episodes": len(s.offline_eps), "online_episodes": len(online_eps),
             "online_student_success": float(np.mean([episode_success(e) for e in online_eps])) if online_eps else None,
             "gradient_steps": s.progress.gradient_steps, "updates_per_step": c.updates_per_step,
@@ -435,21 +436,33 @@ class Run:
 
     # -- within the phases -----------------------------------------------------------
     def _train_until(self, s: _Session, target_steps: int) -> None:
-        c, m = self.config, self.method
+        """Gradient steps until ``target_steps``, ``fused_updates`` of them to a compiled call
+        where that many are due (the rest one by one, so the call compiles for one length)."""
+        c = self.config
         while s.progress.gradient_steps < target_steps:
-            rng = np.random.default_rng([c.seed, s.progress.gradient_steps])
-            batch = s.sampler.sample(rng, c.batch_size, c.n_step, c.discount, reward_key=m.reward_key,
-                                     step=s.progress.gradient_steps)
-            batch = {**batch, "obs": self._student_obs(batch["obs"]), "next_obs": self._student_obs(batch["next_obs"])}
-            s.state, metrics = s.learner.update(s.state, batch,
-                                                jax.random.PRNGKey(c.seed * 7919 + s.progress.gradient_steps))
-            s.progress.gradient_steps += 1
-            if s.progress.gradient_steps % REPORT_EVERY == 0:
+            step = s.progress.gradient_steps
+            k = c.fused_updates if target_steps - step >= c.fused_updates else 1
+            batches, keys = zip(*(self._batch(s, step + i) for i in range(k)))
+            if k == 1:
+                s.state, metrics = s.learner.update(s.state, batches[0], keys[0])
+            else:
+                s.state, metrics = s.learner.update_many(s.state, jax.tree.map(lambda *x: np.stack(x), *batches),
+                                                         jnp.stack(keys))
+            s.progress.gradient_steps += k
+            if s.progress.gradient_steps // REPORT_EVERY > step // REPORT_EVERY:
                 metrics = jax.device_get(metrics)
                 self._stop_if_diverged(s, metrics)
                 self._warn_if_support_clips(s, metrics)
                 s.recorder.train(s.progress.gradient_steps, s.used, metrics)
                 s.bar.update(s.task, description=self._describe(s))
+
+    def _batch(self, s: _Session, step: int) -> tuple[dict[str, Any], jax.Array]:
+        """Gradient step ``step``'s batch and PRNG key, each a function of the seed and the step."""
+        c = self.config
+        batch = s.sampler.sample(np.random.default_rng([c.seed, step]), c.batch_size, c.n_step, c.discount,
+                                 reward_key=self.method.reward_key, step=step)
+        batch = {**batch, "obs": self._student_obs(batch["obs"]), "next_obs": self._student_obs(batch["next_obs"])}
+        return batch, jax.random.PRNGKey(c.seed * 7919 + step)
 
     def _progress_count(self, s: _Session) -> dict[str, int]:
         """What the progress bar counts: an offline-only method's gradient steps, else student episodes."""
@@ -465,7 +478,7 @@ class Run:
                f"{s.progress.gradient_steps}"
 
     def _evaluate_during(self, s: _Session) -> None:
-        result = self._evaluate(s.learner, s.state, self.config.eval_episodes_during, "eval")
+        result = self._evaluate(s.learner, s.state, self.config.eval_episodes_during, "eval", acting=self.deployed)
         s.last_eval = result.success
         s.recorder.eval(s.progress.gradient_steps, s.used, len(s.online_eps), result)
 
@@ -542,30 +555,28 @@ def load_trained(out: str | Path, teacher: Teacher | None = None,
     return run, learner, state
 
 
-def switch_fields(student: EvalResult, teacher: EvalResult) -> dict[str, Any]:
-    """The result fields of the switch-gripper evaluation of a student and its teacher."""
-    return {"final_switch_success": student.success, "final_switch_ci95": list(student.ci95),
-            "teacher_switch_success": teacher.success, "teacher_switch_ci95": list(teacher.ci95)}
-
-
 def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None,
                           env: gym.Env | None = None) -> dict[str, Any]:
-    """Evaluate a finished run's student and teacher with the switch gripper rule, on the
-    run's evaluation seeds, into its ``result.json`` (runs made before the rule existed
-    lack it); a result that has it is returned as it is."""
+    """A finished run's ``result.json`` in today's format (run/results.py), with the switch
+    controller evaluated where the run has a gripper and was made before the switch rule
+    existed (its student and teacher, on the run's evaluation seeds) and then deployed as
+    the run's ``deploy`` says; a result that has all this is returned as it is."""
     path = Path(out) / RESULT
     if not path.exists():
         raise ConfigError(f"{out} has no {RESULT}: only a finished run can be evaluated again")
-    result = json.loads(path.read_text())
-    if "final_switch_success" in result:
-        return result
+    stored = json.loads(path.read_text())
     run, learner, state = load_trained(out, teacher, env)
-    if not action_layout(run.env).gripper:
-        raise ConfigError(f"{out}'s actions have no gripper, so its switch-gripper policy is its mode: final_success")
-    run.show_progress = True
-    switch = run._evaluate(learner, state, run.config.eval_episodes, "switch gripper", acting="switch")
-    result.update(switch_fields(switch, run._teacher_success("switch")))
-    _write_json(path, result)
+    gripper = action_layout(run.env).gripper
+    result = upgrade_result(stored, gripper)
+    if gripper and "final_switch_success" not in result:
+        run.show_progress = True
+        student = run._evaluate(learner, state, run.config.eval_episodes, "switch gripper", acting="switch")
+        teacher_switch = run._teacher_success("switch")
+        result = redeploy({**result, "final_switch_success": student.success, "final_switch_ci95": list(student.ci95),
+                           "teacher_switch_success": teacher_switch.success,
+                           "teacher_switch_ci95": list(teacher_switch.ci95)}, run.deployed)
+    if result != stored:
+        _write_json(path, result)
     return result
 
 

@@ -4,16 +4,14 @@ acts online (``student_actor``)."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, Sequence
 
 import gymnasium as gym
 import jax
 import numpy as np
 
-from robotime.agents.critic import CriticConfig
-from robotime.agents.learner import Learner, LearnerConfig
-from robotime.agents.mpo import MpoConfig
-from robotime.agents.networks import NetworkConfig
+from robotime.agents.learner import Learner
 from robotime.config import ConfigError, RunConfig
 from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import ActionDistribution
@@ -51,16 +49,10 @@ def student_keys(space: gym.spaces.Dict, obs_mode: str, previous_action: str = "
 def build_learner(config: RunConfig, env: gym.Env, keys: Sequence[str]) -> Learner:
     """The learner of ``config``'s method for ``env``'s spaces; the student sees ``keys``."""
     c, method = config, config.method_row()
-    schedule_steps = awac_schedule_steps(c.offline_updates) if method.schedule else 1_100_000
-    cfg = LearnerConfig(network=NetworkConfig(hidden_sizes=c.hidden, critic_head_sizes=c.critic_head,
-                                              v_min=c.critic_v_min, v_max=c.critic_v_max,
-                                              num_atoms=c.critic_atoms, action=action_layout(env)),
-                        critic=CriticConfig(next_action=c.td_next_action),
-                        mpo=MpoConfig(epsilon=c.mpo_epsilon, epsilon_mean=c.mpo_epsilon_mean,
-                                      epsilon_gripper=c.mpo_epsilon_gripper, epsilon_std=c.mpo_epsilon_std,
-                                      init_alpha_std=c.mpo_init_alpha_std),
-                        actor_learning_rate=c.actor_lr, critic_learning_rate=c.critic_lr,
-                        num_action_samples=c.num_samples, schedule_steps=schedule_steps)
+    learner = c.learner
+    network = dataclasses.replace(learner.network, action=action_layout(env))
+    schedule = {"schedule_steps": awac_schedule_steps(c.offline_updates)} if method.schedule else {}
+    cfg = dataclasses.replace(learner, network=network, **schedule)
     spec = dict(env.observation_space.spaces)
     if c.student_previous_action == "gripper":
         spec[PREVIOUS_ACTION] = ((1,), np.float32)

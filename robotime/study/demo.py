@@ -25,7 +25,7 @@ def run_demo(out: str | Path, budget: int = 200, seed: int = 0, show_progress: b
         print(f"== {method}: {config.n_offline} teacher + {config.n_online} student episodes")
         results.append(train(config, out / method, show_progress=show_progress))
     teacher = {"success": results[0]["teacher_success"], "ci95": results[0]["teacher_ci95"],
-               "switch_success": results[0]["teacher_switch_success"]}
+               "mode_success": results[0]["teacher_mode_success"]}
     table = results_table(results, teacher)
     print(table)
     (out / "table.txt").write_text(table + "\n")

@@ -17,14 +17,13 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from robotime.config import ConfigError, RunConfig
+from robotime.config import SETTINGS, ConfigError, RunConfig, setting_kind
 from robotime.processes import WorkerDied, worker_pool
+from robotime.run.names import check_names
 from robotime.study.report import load_result, mean_and_spread
 
-SWEEPABLE = ("beta", "budget", "offline_fraction", "offline_batch_fraction", "eta", "gripper_beta",
-             "updates_per_step", "batch_size", "num_samples", "n_step", "discount", "actor_lr", "critic_lr",
-             "mpo_epsilon", "mpo_epsilon_mean", "mpo_epsilon_gripper", "mpo_epsilon_std", "mpo_init_alpha_std",
-             "warmup_updates", "offline_updates", "student_previous_action", "td_next_action")
+# Any setting but the method and the seed (a study's axes of its own) and the layer sizes.
+SWEEPABLE = tuple(name for name in SETTINGS if name not in ("method", "seed") and setting_kind(name) is not tuple)
 STUDY_FILE = "study.json"
 ENGINES = ("processes", "ray")  # what runs a study's points: a local process pool, or Ray tasks
 # A method's share of teacher episodes when a study leaves --offline-fraction unset: all
@@ -76,6 +75,8 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
     points = [GridPoint(RunConfig(**base, **fraction(m), method=m, seed=s, **{param: v}),
                         _point_dir(out, m, param, v, s))
               for m in methods for v in values for s in seeds]
+    for point in points:
+        check_names(point.config)
     out.mkdir(parents=True, exist_ok=True)
     study = json.loads(json.dumps({"param": param, "values": list(values), "methods": list(methods),
                                    "seeds": list(seeds), "base": base}))
@@ -177,26 +178,28 @@ def _mean_of(rs: list[dict], field: str) -> float | None:
 
 
 def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, dict]:
-    """Mean and standard deviation over seeds of the mode success and of the switch-gripper
-    success (``robotime.gripper``), and means of the other rates (sampled, red on blue at
-    some step, the run's own student episodes, the teacher's), per ``key(result)``."""
+    """Mean and standard deviation over seeds of the deployed controller's success
+    (run/results.py) and of the mode controller's, and means of the other rates (the
+    switch controller, sampled actions, red on blue at some step, the run's own student
+    episodes, the teacher's by the deployed and the mode controller), per ``key(result)``."""
     groups: dict[Any, list[dict]] = {}
     for r in results:
         groups.setdefault(key(r), []).append(r)
     summary = {}
     for k, rs in groups.items():
         mean, std = mean_and_spread([r["final_success"] for r in rs])
-        switch = [r.get("final_switch_success") for r in rs]
-        switch_mean, switch_std = (None, None) if None in switch else mean_and_spread(switch)
+        mode_mean, mode_std = mean_and_spread([r["final_mode_success"] for r in rs])
         walls = [r["wall_seconds"] for r in rs]
-        summary[k] = {"success_mean": mean, "success_std": std, "seeds": [r["seed"] for r in rs],
+        summary[k] = {"deployed": sorted({r["deployed"] for r in rs}),
+                      "success_mean": mean, "success_std": std, "seeds": [r["seed"] for r in rs],
                       "per_seed": [r["final_success"] for r in rs],
-                      "switch_mean": switch_mean, "switch_std": switch_std,
+                      "mode_mean": mode_mean, "mode_std": mode_std,
+                      "switch_mean": _mean_of(rs, "final_switch_success"),
                       "sampled_mean": _mean_of(rs, "final_sampled_success"),
                       "any_step_mean": _mean_of(rs, "final_any_step_success"),
                       "online_student_success_mean": _mean_of(rs, "online_student_success"),
                       "teacher_mean": _mean_of(rs, "teacher_success"),
-                      "teacher_switch_mean": _mean_of(rs, "teacher_switch_success"),
+                      "teacher_mode_mean": _mean_of(rs, "teacher_mode_success"),
                       "offline_fraction": rs[0]["offline_fraction"], "gradient_steps": rs[0]["gradient_steps"],
                       "wall_seconds_mean": mean_and_spread(walls)[0], "wall_seconds_range": [min(walls), max(walls)]}
     return summary
@@ -215,10 +218,10 @@ def _rows(methods: Sequence[str], values: Sequence[Any], widths: Sequence[int],
 
 
 def sweep_table(study: dict, results: list[dict]) -> str:
-    """Rows: methods; columns: the swept values; cells: mean ± sd of the mode policy's
-    success over the finished seeds (with the seed count), and each method's paired gap
-    to the best method; then the same for the mode arm with the switch gripper rule, the
-    mean success of the same students with sampled actions, and the teacher."""
+    """Rows: methods; columns: the swept values; cells: mean ± sd of the deployed
+    controller's success over the finished seeds (with the seed count), and each method's
+    paired gap to the best method; then the same for the mode controller, the mean success
+    of the same students with sampled actions, each point's gradient steps, and the teacher."""
     param, values, methods = study["param"], study["values"], study["methods"]
     summary = summarise(results, lambda r: (r["method"], r["value"]))
     widths = [max(18, len(f"{param}={v}") + 2) for v in values]
@@ -241,20 +244,24 @@ def sweep_table(study: dict, results: list[dict]) -> str:
         return cell
 
     rows = [f"{'method':14s}" + "".join(f"{param}={v}".rjust(w) for v, w in zip(values, widths))]
+    deployed = "/".join(sorted({r["deployed"] for r in results}))
     rows += _rows(methods, values, widths, rate("success_mean", "success_std", seeds=True), every_method=True)
-    rows.append("mode success minus the best method's at each value, paired over seeds (± standard error):")
+    rows.append(f"success of the deployed controller ({deployed}), minus the best method's at each value, paired "
+                "over seeds (± standard error):")
     rows += _rows(methods, values, widths, gap(gaps_to_best(study, results)), every_method=True)
-    switch_rows = _rows(methods, values, widths, rate("switch_mean", "switch_std"))
-    if switch_rows:
-        rows += ["the mode arm with the switch gripper rule (robotime.gripper), mean ± sd over the seeds:"]
-        rows += switch_rows + ["its gap to the best method's, paired over seeds:"]
-        rows += _rows(methods, values, widths, gap(gaps_to_best(study, results, "final_switch_success")))
+    rows += ["the mode controller (the paper's evaluation), mean ± sd over the seeds:"]
+    rows += _rows(methods, values, widths, rate("mode_mean", "mode_std"))
+    rows += ["its gap to the best method's, paired over seeds:"]
+    rows += _rows(methods, values, widths, gap(gaps_to_best(study, results, "final_mode_success")))
     sampled = _rows(methods, values, widths, lambda m, v: None if summary.get((m, v), {}).get("sampled_mean") is None
                     else f"{100 * summary[(m, v)]['sampled_mean']:7.1f}%")
     if sampled:
         rows += ["the same students acting with sampled actions (mean over the seeds):"] + sampled
-    for label, by_seed in (("teacher", teacher_by_seed(results)),
-                           ("switch gripper", teacher_by_seed(results, "teacher_switch_success"))):
+    steps = _rows(methods, values, widths, lambda m, v: None if (m, v) not in summary
+                  else f"{summary[(m, v)]['gradient_steps']:d}")
+    rows += ["gradient steps of each point:"] + steps
+    for label, by_seed in ((f"teacher ({deployed})", teacher_by_seed(results)),
+                           ("teacher (mode)", teacher_by_seed(results, "teacher_mode_success"))):
         if by_seed:
             per_seed = ", ".join(f"{100 * t:.1f}% (seed {seed})" for seed, t in by_seed.items())
             rows.append(f"{label:14s}  {per_seed}, the teacher on each seed's evaluation episodes")
@@ -293,8 +300,8 @@ def teacher_by_seed(results: Iterable[dict], field: str = "teacher_success") -> 
 
 def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
     """Success (mean ± sd over seeds) against the swept value, one line per method, with
-    the teacher as a dashed line: the paper's figure 5 style; the mode policy, and beside
-    it the mode arm with the switch gripper rule where the runs have it."""
+    the teacher as a dashed line: the paper's figure 5 style; the deployed controller, and
+    beside it the mode controller."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -302,9 +309,9 @@ def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
 
     param = study["param"]
     summary = summarise(results, lambda r: (r["method"], r["value"]))
-    panels = [("success_mean", "success_std", "teacher_success", "mode policy (the paper's evaluation)")]
-    if any(s["switch_mean"] is not None for s in summary.values()):
-        panels.append(("switch_mean", "switch_std", "teacher_switch_success", "mode arm, switch gripper"))
+    deployed = "/".join(sorted({r["deployed"] for r in results}))
+    panels = [("success_mean", "success_std", "teacher_success", f"the deployed controller ({deployed})"),
+              ("mode_mean", "mode_std", "teacher_mode_success", "the mode controller (the paper's evaluation)")]
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4), squeeze=False)
     base = study["base"]
     values = study["values"]
@@ -341,6 +348,6 @@ def write_report(out: str | Path) -> str:
     summary = summarise(results, lambda r: f"{r['method']} {study['param']}={r['value']}")
     (out / "summary.json").write_text(json.dumps({
         "study": study, "summary": summary, "gap_to_best": gaps_to_best(study, results),
-        "switch_gap_to_best": gaps_to_best(study, results, "final_switch_success")}, indent=2))
+        "mode_gap_to_best": gaps_to_best(study, results, "final_mode_success")}, indent=2))
     plot_sweep(study, results, out / f"success_vs_{study['param']}.png")
     return table

@@ -8,13 +8,19 @@ from typing import Iterable
 
 import numpy as np
 
+from robotime.run.results import RESULT_FORMAT
+
 
 def load_result(run_dir: str | Path) -> dict:
     path = Path(run_dir) / "result.json"
     if not path.exists():
         raise FileNotFoundError(f"{path} does not exist: the run in {run_dir} has not finished (resume it with the "
                                 "same command)")
-    return json.loads(path.read_text())
+    result = json.loads(path.read_text())
+    if result.get("result_format", 1) < RESULT_FORMAT:
+        raise ValueError(f"{path} is a result of an older robotime, whose success is the mode controller's: "
+                         f"'robotime upgrade-config {run_dir}' makes it the deployed controller's")
+    return result
 
 
 def load_evals(run_dir: str | Path) -> list[dict]:
@@ -28,20 +34,20 @@ def _percent(x: float | None) -> str:
 
 
 def results_table(results: Iterable[dict], teacher: dict | None = None) -> str:
-    """A plain-text table: method, budget, offline fraction, success of the mode policy with
-    its CI, of the mode arm with the switch gripper rule (``robotime.gripper``), of the
-    sampled policy (the student as it acts online), gradient steps, wall time. ``teacher``:
-    its ``success``, ``ci95`` and (optionally) ``switch_success``."""
-    rows = [f"{'method':14s} {'budget':>6s} {'offline':>7s} {'success':>8s} {'95% CI':>13s} {'switch':>8s} "
+    """A plain-text table: method, budget, offline fraction, success of the deployed
+    controller (run/results.py) with its CI, of the mode controller (the paper's evaluation),
+    of the sampled policy (the student as it acts online), gradient steps, wall time.
+    ``teacher``: its ``success``, ``ci95`` and ``mode_success``."""
+    rows = [f"{'method':14s} {'budget':>6s} {'offline':>7s} {'success':>8s} {'95% CI':>13s} {'mode':>8s} "
             f"{'sampled':>8s} {'grad steps':>10s} {'wall s':>7s}"]
     if teacher is not None:
         lo, hi = teacher["ci95"]
         rows.append(f"{'teacher':14s} {'':>6s} {'':>7s} {100 * teacher['success']:7.1f}% {100 * lo:5.1f}-{100 * hi:5.1f}% "
-                    f"{_percent(teacher.get('switch_success'))}")
+                    f"{_percent(teacher.get('mode_success'))}")
     for r in results:
         lo, hi = r["success_ci95"]
         rows.append(f"{r['method']:14s} {r['budget']:6d} {r['offline_fraction']:7.2f} {100 * r['final_success']:7.1f}% "
-                    f"{100 * lo:5.1f}-{100 * hi:5.1f}% {_percent(r.get('final_switch_success'))} "
+                    f"{100 * lo:5.1f}-{100 * hi:5.1f}% {_percent(r.get('final_mode_success'))} "
                     f"{_percent(r.get('final_sampled_success'))} {r['gradient_steps']:10d} {r['wall_seconds']:7.0f}")
     return "\n".join(rows)
 

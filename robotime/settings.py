@@ -1,0 +1,63 @@
+"""Settings: configuration fields that carry their own one-line documentation.
+
+A configuration part (``NetworkConfig``, ``CriticConfig``, ``MpoConfig``, ``LearnerConfig``
+and the run's own parts in ``robotime.config``) is a frozen dataclass whose fields are
+made with ``setting``: the default is written there once, with the line that ``robotime
+train --help`` shows and the choices it accepts. A field made with ``derived`` is filled
+in where a run is built (from the environment or the method), so it is never stored or
+given on the command line. A part checks its own values in ``__post_init__`` and raises
+``ConfigError`` naming the setting (``bad``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Iterator, Sequence
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot work; the message names the setting and the fix."""
+
+
+def setting(default: Any, doc: str, choices: Sequence[Any] | None = None) -> Any:
+    """A dataclass field with its default, its one-line documentation and, for a setting
+    that takes one of a few values, those values."""
+    metadata = {"doc": doc} if choices is None else {"doc": doc, "choices": tuple(choices)}
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def derived(default: Any, doc: str) -> Any:
+    """A field that the code building a run fills in; not a user's setting."""
+    return dataclasses.field(default=default, metadata={"doc": doc, "derived": True})
+
+
+def is_setting(f: dataclasses.Field) -> bool:
+    return "doc" in f.metadata and not f.metadata.get("derived", False)
+
+
+def is_part(f: dataclasses.Field) -> bool:
+    """A field holding a nested configuration part (for example ``LearnerConfig.network``)."""
+    return f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory)
+
+
+def setting_fields(part: type) -> Iterator[tuple[tuple[str, ...], dataclasses.Field]]:
+    """Every setting of a part and of the parts nested in it, with its attribute path."""
+    for f in dataclasses.fields(part):
+        if is_part(f):
+            for path, inner in setting_fields(f.default_factory):
+                yield (f.name, *path), inner
+        elif is_setting(f):
+            yield (f.name,), f
+
+
+def bad(part: Any, name: str, why: str) -> ConfigError:
+    """The error of one setting of ``part``: its name, its value and what to do."""
+    return ConfigError(f"{name}={getattr(part, name)!r}: {why}")
+
+
+def check_choices(part: Any) -> None:
+    """Each setting of ``part`` (not of its nested parts) with choices holds one of them."""
+    for f in dataclasses.fields(part):
+        choices = f.metadata.get("choices")
+        if choices is not None and getattr(part, f.name) not in choices:
+            raise bad(part, f.name, f"choose one of {choices}")
