@@ -24,10 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
-from robotime.agents.critic import CriticConfig
 from robotime.agents.learner import LearnerConfig
 from robotime.agents.methods import METHODS, Method, get_method
-from robotime.agents.mpo import MpoConfig
 from robotime.settings import ConfigError, bad, check_choices, setting, setting_fields
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
