@@ -67,7 +67,7 @@ def test_m_step_multipliers_keep_the_kls_within_their_bounds():
     learned multipliers hold each KL to the target at or below its bound."""
     b, n = 16, 20
     config = mpo.MpoConfig(mpo_epsilon=1.0, mpo_epsilon_mean=0.01, mpo_epsilon_std=0.005, mpo_epsilon_gripper=0.01,
-                           mpo_init_alpha_mean=1.0, mpo_init_alpha_std=1.0, init_alpha_gripper=1.0)
+                           mpo_init_alpha_mean=1.0, mpo_init_alpha_std=1.0, mpo_init_alpha_gripper=1.0)
     target = _policy(0.0, 0.3, [1.0, -1.0], b)
     actions = jnp.concatenate([
         jax.random.uniform(jax.random.PRNGKey(0), (b, n, 4), minval=-1.0, maxval=1.0),
