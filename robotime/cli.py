@@ -239,12 +239,12 @@ def _train(args: argparse.Namespace) -> int:
 def result_line(result: dict, out: str) -> str:
     """A run's result in one line: the deployed controller's success beside the teacher's
     under it, then the other ways the same student acts."""
-    lo, hi = result["success_ci95"]
-    others = ", ".join(f"{name} {100 * result[f'final_{name}_success']:.1f} vs {100 * result[f'teacher_{name}_success']:.1f} %"
-                       for name in ("mode", "switch") if name != result["deployed"] and f"final_{name}_success" in result)
-    others += ("; " if others else "") + f"sampled {100 * result['final_sampled_success']:.1f} %"
-    return (f"{result['method']}: success {100 * result['final_success']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f}) "
-            f"vs teacher {100 * result['teacher_success']:.1f} %, both by the {result['deployed']} controller ({others}); "
+    r, (lo, hi) = result, result["success_ci95"]
+    others = ", ".join(f"{name} {100 * r[f'final_{name}_success']:.1f} vs {100 * r[f'teacher_{name}_success']:.1f} %"
+                       for name in ("mode", "switch") if name != r["deployed"] and f"final_{name}_success" in r)
+    others += ("; " if others else "") + f"sampled {100 * r['final_sampled_success']:.1f} %"
+    return (f"{r['method']}: success {100 * r['final_success']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f}) "
+            f"vs teacher {100 * r['teacher_success']:.1f} %, both by the {r['deployed']} controller ({others}); "
             f"{result['episodes_used']} episodes ({result['offline_episodes']} teacher, {result['online_episodes']} "
             f"student), {result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s; results in {out}")
 

@@ -161,10 +161,9 @@ class EvaluationConfig:
 PARTS: dict[str, type] = {"run": RunSpec, "training": TrainingConfig, "learner": LearnerConfig,
                           "acting": ActingConfig, "evaluation": EvaluationConfig}
 # Each setting's flat name -> its path from RunConfig, e.g. "critic_atoms": ("learner", "network", "critic_atoms").
-SETTINGS: dict[str, tuple[str, ...]] = {path[-1]: (part, *path) for part, cls in PARTS.items()
-                                        for path, _ in setting_fields(cls)}
-SETTING_FIELDS: dict[str, dataclasses.Field] = {path[-1]: f for cls in PARTS.values()
-                                                for path, f in setting_fields(cls)}
+_FIELDS = [((part, *path), f) for part, cls in PARTS.items() for path, f in setting_fields(cls)]
+SETTINGS: dict[str, tuple[str, ...]] = {path[-1]: path for path, _ in _FIELDS}
+SETTING_FIELDS: dict[str, dataclasses.Field] = {path[-1]: f for path, f in _FIELDS}
 # The parts that only some methods use, and the methods that use them.
 _METHOD_PARTS: dict[tuple[str, ...], tuple[str, Any]] = {
     ("learner", "critic"): ("the methods with a critic", lambda m: m.needs_critic),
@@ -207,8 +206,9 @@ def setting_groups() -> dict[str, tuple[str, ...]]:
     """The settings by the part that holds them, titled by the part's docstring: the
     sections of ``robotime train --help``."""
     groups: dict[str, list[str]] = {}
+    config = RunConfig()
     for name, path in SETTINGS.items():
-        part = _get_at(RunConfig(), path[:-1])
+        part = _get_at(config, path[:-1])
         title = (type(part).__doc__ or type(part).__name__).split("\n")[0].rstrip(".")
         groups.setdefault(title, []).append(name)
     return {title: tuple(names) for title, names in groups.items()}
@@ -454,7 +454,7 @@ def upgrade_config_file(path: str | Path) -> dict[str, Any]:
     ``BEFORE_FIELD``'s value, what runs did before the setting existed; returns the settings added."""
     data = _read_config_file(path)
     if data.get("format", 1) >= 3:
-        flat, added = _flatten({k: v for k, v in data.items() if k != "format"}, str(path)), {}
+        flat = _flatten({k: v for k, v in data.items() if k != "format"}, str(path))
         missing = set(SETTINGS) - set(flat) - set(_omitted_settings(data))
         added = {k: v for k, v in BEFORE_FIELD.items() if k in missing}
         config = RunConfig.from_dict({"format": data["format"], **_nest({**flat, **added})}, source=str(path))

@@ -160,12 +160,13 @@ def mpo_loss(
     """
     target = jax.tree.map(jax.lax.stop_gradient, dict(target))
     kl_mean, kl_std, kl_gripper = decoupled_kls(online, target)
-    if not config.mpo_per_dimension:
+    per_dimension = config.mpo_per_dimension
+    if not per_dimension:
         kl_mean, kl_std = jnp.sum(kl_mean, -1), jnp.sum(kl_std, -1)
     f32 = jnp.float32
     constraints = [
-        (kl_mean, rlax.LagrangePenalty(duals.alpha_mean, jnp.asarray(config.mpo_epsilon_mean, f32), config.mpo_per_dimension)),
-        (kl_std, rlax.LagrangePenalty(duals.alpha_std, jnp.asarray(config.mpo_epsilon_std, f32), config.mpo_per_dimension)),
+        (kl_mean, rlax.LagrangePenalty(duals.alpha_mean, jnp.asarray(config.mpo_epsilon_mean, f32), per_dimension)),
+        (kl_std, rlax.LagrangePenalty(duals.alpha_std, jnp.asarray(config.mpo_epsilon_std, f32), per_dimension)),
     ]
     if online["gripper_logits"].shape[-1]:
         constraints.append((kl_gripper, rlax.LagrangePenalty(duals.alpha_gripper,

@@ -50,7 +50,7 @@ from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_s
 from robotime.run.contract import action_layout, check_env, critic_support, episode_limit
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
-from robotime.run.results import CONTROLLERS, controller_fields, deployed_controller, redeploy, upgrade_result
+from robotime.run.results import CONTROLLERS, RESULT_FORMAT, controller_fields, deployed_controller, redeploy, upgrade_result
 from robotime.run.student import build_learner, student_actor, student_keys, student_view
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, batch_obs, check_teacher
@@ -565,6 +565,8 @@ def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None,
     if not path.exists():
         raise ConfigError(f"{out} has no {RESULT}: only a finished run can be evaluated again")
     stored = json.loads(path.read_text())
+    if stored.get("result_format", 1) >= RESULT_FORMAT and "final_switch_success" in stored:
+        return stored  # nothing to add: no need to build the run
     run, learner, state = load_trained(out, teacher, env)
     gripper = action_layout(run.env).gripper
     result = upgrade_result(stored, gripper)
