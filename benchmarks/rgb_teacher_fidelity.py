@@ -46,7 +46,7 @@ def policy_id(teacher: str, triplet: str) -> str:
 def specialist_policy(policy: str, triplet: str, floor_check: str):
     """A state environment of the triplet and the specialist's mode action on it."""
     from robotime.tasks.rgb_stacking.env import RGBStackingEnv
-    from robotime.teachers.base import batch_obs
+    from robotime.spaces import batch_obs
     from robotime.teachers.rgb_stacking_specialists import SpecialistTeacher
 
     teacher = SpecialistTeacher(policy.removeprefix("specialist-"))

@@ -45,7 +45,7 @@ def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | No
     ``sampled_seed``, actions sampled from its distribution by a generator of that seed."""
     from robotime.gripper import DeterministicController
     from robotime.tasks.registry import make_env
-    from robotime.teachers.base import batch_obs
+    from robotime.spaces import batch_obs
     from robotime.teachers.registry import make_teacher
 
     act = make_teacher(task, teacher, triplet)

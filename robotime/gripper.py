@@ -23,7 +23,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from robotime.distributions import ActionDistribution, gripper_probs
-from robotime.teachers.base import batch_obs
+from robotime.spaces import batch_obs
 
 GRIPPER_RULES = ("argmax", "switch")
 OPEN = 0.0  # every episode starts with the gripper open

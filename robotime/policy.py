@@ -40,11 +40,12 @@ from robotime.agents.networks import Actor, NetworkConfig, ObsField, ObsSpec, du
 from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import STACKING, ActionDistribution, ActionLayout
 from robotime.gripper import DeterministicController
-from robotime.run.contract import STATE_KEY
+from robotime.config import RunConfig
+from robotime.run.student import student_view
+from robotime.spaces import PREVIOUS_ACTION, STATE_KEY, action_layout, continuous_bounds
 
 POLICY_FORMAT = "robotime-policy"
 POLICY_VERSION = 1
-PREVIOUS_ACTION = "previous_action"
 
 
 class PolicyError(ValueError):
@@ -98,10 +99,7 @@ class Policy:
                 raise PolicyError(f"observation {f.key!r} has per-step shape {shape}; the policy reads "
                                   f"{self._raw_shape(f)} (trained on {self._trained_on()})")
             seen[f.key] = x[None] if single else x
-        seen = self.normalizer(seen, list(seen))
-        if self.previous_action == "gripper":
-            seen[PREVIOUS_ACTION] = seen[PREVIOUS_ACTION][..., -1:]
-        return seen, single
+        return student_view(seen, list(seen), self.normalizer, self.previous_action), single
 
     def _trained_on(self) -> str:
         s = self.source
@@ -141,8 +139,6 @@ class Policy:
     def check_action_space(self, env: Any) -> None:
         """Refuse an environment whose actions this policy does not give; from now on act in its
         bounds where they are not [-1, 1] (a run rescaled them: ``robotime.run.contract``)."""
-        from robotime.run.contract import action_layout, continuous_bounds
-
         layout = action_layout(env)
         if layout != self.network.action:
             raise PolicyError(f"the environment's actions are {layout}; the policy, trained on {self._trained_on()}, "
@@ -233,8 +229,6 @@ class Policy:
     @classmethod
     def from_run(cls, run_dir: str | Path) -> "Policy":
         """The student of a run directory at its last checkpoint."""
-        from robotime.config import RunConfig
-
         run_dir = Path(run_dir)
         needed = [run_dir / n for n in ("config.json", "checkpoint.msgpack", "normalizer.json")]
         absent = [p.name for p in needed if not p.exists()]

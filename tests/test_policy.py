@@ -13,7 +13,7 @@ from robotime.policy import POLICY_VERSION, PolicyError, load_policy
 from robotime.run.loop import dataset_name, load_trained, train
 from robotime.run.names import check_names
 from robotime.tasks.ministack.env import MiniStackEnv
-from robotime.teachers.base import batch_obs
+from robotime.spaces import batch_obs
 from robotime.teachers.registry import GENERALIST_FILE, make_teacher, teacher_version
 from tiny_runs import TINY, tiny_run
 

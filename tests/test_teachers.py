@@ -9,7 +9,8 @@ import pytest
 from robotime.distributions import ActionDistribution, log_prob
 from robotime.run.actors import rollout, teacher_actor
 from robotime.tasks.ministack.env import MiniStackEnv
-from robotime.teachers.base import batch_obs, check_teacher
+from robotime.spaces import batch_obs
+from robotime.teachers.base import check_teacher
 from robotime.teachers.registry import make_teacher
 
 

@@ -29,7 +29,7 @@ from robotime.agents.networks import sample_actions
 from robotime.distributions import ARM_DIMS, mode
 from robotime.run.evaluate import evaluate
 from robotime.run.loop import CHECKPOINT, load_trained
-from robotime.teachers.base import batch_obs
+from robotime.spaces import batch_obs
 
 VARIANTS = {  # name: (sample the arm, sample the gripper)
     "mode": (False, False),

@@ -48,7 +48,7 @@ from robotime.run.actors import rollout
 from robotime.run.evaluate import eval_seed, evaluate
 from robotime.tasks.registry import make_env
 from robotime.teachers import scripted
-from robotime.teachers.base import batch_obs
+from robotime.spaces import batch_obs
 
 RESULTS = Path(__file__).parents[1] / "results" / "placement_credit"
 DELTAS = (0.25, 0.5, 1.0)

@@ -67,7 +67,8 @@ from robotime.distributions import ARM_DIMS, ActionDistribution, gripper_probs, 
 from robotime.run.actors import rollout
 from robotime.run.evaluate import eval_seed
 from robotime.run.loop import load_trained
-from robotime.teachers.base import Teacher, batch_obs
+from robotime.spaces import batch_obs
+from robotime.teachers.base import Teacher
 
 PINCH, GAP, FLAG = slice(0, 3), 4, 5  # proprio layout (robotime/tasks/ministack/env.py)
 RED = slice(0, 3)  # objects: red's position first

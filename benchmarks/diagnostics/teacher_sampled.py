@@ -23,7 +23,7 @@ import numpy as np
 
 from robotime.run.evaluate import evaluate
 from robotime.tasks.registry import make_env
-from robotime.teachers.base import batch_obs
+from robotime.spaces import batch_obs
 from robotime.teachers.scripted import TEACHERS, ScriptedTeacher
 
 

@@ -26,7 +26,7 @@ from robotime.cli import teacher_table
 from robotime.run.evaluate import Policy
 from robotime.tasks.registry import make_env, test_triplets
 from robotime.teachers import scripted
-from robotime.teachers.base import batch_obs
+from robotime.spaces import batch_obs
 
 
 def variant_policy(name: str, knobs: scripted.TeacherKnobs, triplet: str) -> tuple[gym.Env, Policy]:

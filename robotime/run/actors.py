@@ -10,7 +10,8 @@ import gymnasium as gym
 import numpy as np
 
 from robotime.distributions import ActionDistribution
-from robotime.teachers.base import Teacher, batch_obs
+from robotime.spaces import batch_obs
+from robotime.teachers.base import Teacher
 
 Actor = Callable[[dict[str, np.ndarray]], tuple[np.ndarray, ActionDistribution]]
 

@@ -10,7 +10,7 @@ import gymnasium as gym
 
 from robotime.data.episodes import EpisodeStore, episode_success, layout_spec, obs_spec
 from robotime.progress import progress_bar
-from robotime.run.contract import action_layout
+from robotime.spaces import action_layout
 from robotime.run.actors import rollout, teacher_actor
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, check_teacher

@@ -28,9 +28,8 @@ from gymnasium.wrappers import RescaleAction, TimeLimit, TransformObservation
 
 from robotime.agents.critic import return_support
 from robotime.config import ConfigError, RunConfig
-from robotime.distributions import ActionLayout
+from robotime.spaces import STATE_KEY, action_layout, continuous_bounds
 
-STATE_KEY = "state"  # the key a Box observation is given
 INFO_KEYS = ("success", "sparse_reward", "shaped_reward")  # what robotime reads of a step's info
 
 
@@ -80,22 +79,6 @@ def dict_observations(env: gym.Env) -> gym.Env:
                       "wrap it so that it gives a gymnasium.spaces.Dict")
 
 
-def action_layout(env: gym.Env) -> ActionLayout:
-    """The layout of ``env``'s actions (module docstring); an action space robotime cannot act
-    in is one error naming the fix."""
-    space, declared = env.action_space, getattr(env.unwrapped, "action_layout", None)
-    if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-        raise ConfigError(f"robotime needs a Box action space of shape (n,) (continuous dimensions, then an optional "
-                          f"gripper class); the environment has {space}")
-    if declared is None:
-        return ActionLayout(int(space.shape[0]), gripper=False)
-    if not isinstance(declared, ActionLayout) or declared.action_dims != space.shape[0]:
-        raise ConfigError(f"the environment's action_layout {declared!r} does not fit its action space {space}: give "
-                          f"robotime.distributions.ActionLayout(arm_dims={space.shape[0] - 1}, gripper=True), or "
-                          "no action_layout for an action space of continuous dimensions only")
-    return declared
-
-
 def critic_support(config: RunConfig, env: gym.Env) -> RunConfig:
     """``config`` with the critic's support complete: the ends it leaves None derived from
     ``env``'s ``reward_range`` and the discount (``agents.critic.return_support``)."""
@@ -122,14 +105,6 @@ def critic_support(config: RunConfig, env: gym.Env) -> RunConfig:
         raise ConfigError(f"the critic's support [{v_min:g}, {v_max:g}] (given ends, and ends derived from "
                           f"reward_range {declared!r}) is not an interval: set both critic_v_min and critic_v_max")
     return dataclasses.replace(config, critic_v_min=float(v_min), critic_v_max=float(v_max))
-
-
-def continuous_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray] | None:
-    """The bounds of ``env``'s continuous action dimensions, or None where they are [-1, 1]."""
-    layout, space = action_layout(env), env.action_space
-    low, high = space.low[: layout.arm_dims], space.high[: layout.arm_dims]
-    unit = np.all(low == -1.0) and np.all(high == 1.0)
-    return None if unit else (low.astype(np.float32), high.astype(np.float32))
 
 
 def _unit_actions(env: gym.Env) -> gym.Env:

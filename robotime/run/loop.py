@@ -44,16 +44,19 @@ from robotime.data.replay import MixedSampler, Replay
 from robotime.distributions import ActionDistribution
 from robotime.gripper import DeterministicController
 from robotime.progress import progress_bar
+from robotime.ray_engine import ray_session
 from robotime.run.actors import rollout
 from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
-from robotime.run.contract import action_layout, check_env, critic_support, episode_limit
+from robotime.run.contract import check_env, critic_support, episode_limit
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
+from robotime.run.parallel import ActorPool, PublishedPolicy
 from robotime.run.results import CONTROLLERS, RESULT_FORMAT, controller_fields, deployed_controller, redeploy, upgrade_result
 from robotime.run.student import build_learner, student_actor, student_keys, student_view
+from robotime.spaces import action_layout, batch_obs
 from robotime.tasks.registry import make_env
-from robotime.teachers.base import Teacher, batch_obs, check_teacher
+from robotime.teachers.base import Teacher, check_teacher
 from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
 
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
@@ -323,10 +326,7 @@ class Run:
     def _online_phase_with_actors(self, s: _Session) -> None:
         """The online phase with episodes from ``actors`` Ray actors while the learner trains
         (run/parallel.py): episode i starts from the serial loop's reset seed of slot i."""
-        import ray
-
-        from robotime.ray_engine import ray_session
-        from robotime.run.parallel import ActorPool, PublishedPolicy
+        import ray  # only a run with actors pays for importing it
 
         c = self.config
 

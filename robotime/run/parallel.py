@@ -92,7 +92,7 @@ class ActorPool:
     dies is replaced by a new one (in the driver's Ray, which ``ray_engine.ray_session`` opens)."""
 
     def __init__(self, config: RunConfig, n: int) -> None:
-        import ray
+        import ray  # only a run with actors pays for importing it
 
         self._ray, self._config, self._created = ray, config, 0
         self._actor_class = ray.remote(num_cpus=1, max_restarts=0)(SimulatorActor)

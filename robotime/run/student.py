@@ -17,10 +17,7 @@ from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import ActionDistribution
 from robotime.run.actors import Actor
 from robotime.run.budget import awac_schedule_steps
-from robotime.run.contract import action_layout
-from robotime.teachers.base import batch_obs
-
-PREVIOUS_ACTION = "previous_action"
+from robotime.spaces import PREVIOUS_ACTION, action_layout, batch_obs
 
 
 def student_keys(space: gym.spaces.Dict, obs_mode: str, previous_action: str = "none") -> tuple[str, ...]:

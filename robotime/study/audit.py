@@ -33,7 +33,7 @@ from robotime.agents.methods import sample_prior
 from robotime.agents.networks import expected_q, sample_actions
 from robotime.data.episodes import EpisodeStore
 from robotime.progress import progress_bar
-from robotime.teachers.base import batch_obs
+from robotime.spaces import batch_obs
 
 
 def restore(env: Any, seed: int, actions: np.ndarray, stored_obs: dict[str, np.ndarray] | None = None) -> dict:

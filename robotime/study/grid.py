@@ -17,9 +17,13 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from robotime.agents.methods import get_method
 from robotime.config import SETTINGS, ConfigError, RunConfig, setting_kind
 from robotime.processes import WorkerDied, worker_pool
+from robotime.run.collect import collect_teacher_episodes
+from robotime.run.loop import dataset_dir, train
 from robotime.run.names import check_names
+from robotime.study.ray_points import run_on_ray
 from robotime.study.report import load_result, mean_and_spread
 
 # Any setting but the method and the seed (a study's axes of its own) and the layer sizes.
@@ -66,8 +70,6 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
         base = {**base, "dataset_cache": str(out / "datasets")}  # a study's teacher data stays under it
 
     def fraction(method: str) -> dict[str, float]:
-        from robotime.agents.methods import get_method
-
         if "offline_fraction" in base or param == "offline_fraction":
             return {}
         return {"offline_fraction": OFFLINE_FRACTION_OF_DATA[get_method(method).data]}
@@ -93,9 +95,6 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
 def collect_datasets(configs: Iterable[RunConfig]) -> None:
     """Collect (or complete) each teacher dataset the configs need, once, before runs start,
     so that parallel runs never race to collect the same cache."""
-    from robotime.run.collect import collect_teacher_episodes
-    from robotime.run.loop import dataset_dir
-
     largest: dict[Path, RunConfig] = {}  # the runs of one store train on prefixes of its episodes
     for c in configs:
         store_dir = dataset_dir(c)
@@ -107,8 +106,6 @@ def collect_datasets(configs: Iterable[RunConfig]) -> None:
 
 
 def _train_quietly(config: RunConfig, out: str) -> dict:
-    from robotime.run.loop import train
-
     return train(config, out, show_progress=False)
 
 
@@ -131,9 +128,8 @@ def run_points(points: Sequence[GridPoint], workers: int = 1,
         else:
             todo.append(i)
     if todo and engine == "ray":
-        from robotime.study.ray_points import run_on_ray
-
-        results.update(run_on_ray(points, todo, workers, ray_address, on_result))
+        report = None if on_result is None else (lambda i, result: on_result(points[i], result))
+        results.update(run_on_ray({i: (points[i].config, points[i].out) for i in todo}, workers, ray_address, report))
     elif todo:
         with worker_pool(workers) as pool:
             futures = {i: pool.submit(_train_quietly, points[i].config, str(points[i].out)) for i in todo}

@@ -13,7 +13,8 @@ from robotime.tasks.rgb_stacking.env import RGBStackingEnv  # imports dm_robotic
 TASKS = ("ministack", "rgb-stacking")
 
 
-def _check_task(task: str) -> None:
+def check_task(task: str) -> None:
+    """Fail with the choices where ``task`` is not a task name."""
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; choose one of {TASKS}")
 
@@ -22,17 +23,17 @@ def make_env(task: str, triplet: str, obs_mode: str = "state", image_size: int =
              reward: str = "sparse") -> gym.Env:
     """A task's environment for one triplet and observation mode (the paper's
     RGB-stacking cameras are 128 x 128: pass ``image_size=128`` for them)."""
-    _check_task(task)
+    check_task(task)
     if task == "rgb-stacking":
         return RGBStackingEnv(triplet=str(triplet), obs_mode=obs_mode, image_size=image_size, reward=reward)
     return MiniStackEnv(triplet=str(triplet), obs_mode=obs_mode, image_size=image_size, reward=reward)
 
 
 def test_triplets(task: str) -> tuple[str, ...]:
-    _check_task(task)
+    check_task(task)
     return RGB_TEST_TRIPLETS if task == "rgb-stacking" else tuple(TEST_TRIPLETS)
 
 
 def triplet_names(task: str) -> tuple[str, ...]:
-    _check_task(task)
+    check_task(task)
     return RGB_TRIPLETS if task == "rgb-stacking" else TRIPLET_NAMES

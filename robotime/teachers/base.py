@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 
 from robotime.distributions import ActionDistribution
+from robotime.spaces import action_layout, batch_obs
 
 
 class Teacher(Protocol):
@@ -17,15 +18,8 @@ class Teacher(Protocol):
     def __call__(self, obs: dict[str, np.ndarray]) -> ActionDistribution: ...
 
 
-def batch_obs(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Add a leading batch axis to one observation."""
-    return {k: np.asarray(v)[None] for k, v in obs.items()}
-
-
 def check_teacher(teacher: Teacher, env: gym.Env, obs: dict[str, np.ndarray]) -> None:
     """Fail early, with the fix, when a teacher does not fit an environment."""
-    from robotime.run.contract import action_layout
-
     dist = teacher(batch_obs(obs))
     if not isinstance(dist, ActionDistribution):
         raise TypeError(

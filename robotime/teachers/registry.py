@@ -5,15 +5,22 @@ strong and a clearly weaker teacher (the paper's table 2). ``generalist`` is
 ministack's learned generalization teacher: one robotime policy trained on the
 ``train`` shapes only and run on the test triplets (``benchmarks/make_generalist.py``),
 shipped inside the package. Any other teacher string is a path to a policy file
-(``robotime export-policy``) or a trained run directory (``robotime.policy``).
+(``robotime export-policy``) or a trained run directory.
+
+Those are read by ``robotime.policy``, a floor above the teachers: it registers its
+``load_policy`` as this package's entry point ``policy`` in the group ``robotime.policy_loaders``
+(``pyproject.toml``), and ``policy_loader`` finds it there, in every process, without this
+floor importing the one above it.
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
+from importlib.metadata import entry_points
 from pathlib import Path
+from typing import Callable
 
-from robotime.tasks.registry import _check_task
+from robotime.tasks.registry import check_task
 from robotime.teachers.base import Teacher
 from robotime.teachers.rgb_stacking_specialists import SpecialistTeacher
 from robotime.teachers.scripted import ScriptedTeacher
@@ -28,7 +35,7 @@ RGB_GENERALIZATION_SPECIALIST = "5"
 
 def check_teacher_name(task: str, teacher: str) -> None:
     """Fail with the choices when ``teacher`` is neither a name of ``task``'s nor a policy path."""
-    _check_task(task)
+    check_task(task)
     if teacher == "generalist" and task != "ministack":
         raise ValueError(f"the generalist teacher is ministack's; on {task} choose mastery or generalization, "
                          "or give a policy file trained on it")
@@ -40,6 +47,16 @@ def check_teacher_name(task: str, teacher: str) -> None:
                          "file ('robotime export-policy') or of a trained run directory")
 
 
+def policy_loader() -> Callable[[Path], Teacher]:
+    """The function that reads a policy file or trained run directory into a teacher: the
+    entry point that ``robotime.policy`` registers (module docstring)."""
+    found = entry_points(group="robotime.policy_loaders", name="policy")
+    if not found:
+        raise RuntimeError("robotime's policy loader is not registered: robotime is not installed as a package; "
+                           "install it with 'pip install -e .' in its directory (scripts/setup.sh does)")
+    return next(iter(found)).load()
+
+
 def _policy_path(teacher: str) -> Path | None:
     if teacher == "generalist":
         return GENERALIST_FILE
@@ -48,9 +65,7 @@ def _policy_path(teacher: str) -> Path | None:
 
 @lru_cache(maxsize=8)
 def _policy_digest(path: Path, mtime: float) -> str:
-    from robotime.policy import load_policy
-
-    return load_policy(path).digest
+    return policy_loader()(path).digest
 
 
 def teacher_version(task: str, name: str) -> str:
@@ -77,12 +92,10 @@ def make_teacher(task: str, name: str, triplet: str) -> Teacher:
     DeepMind's released specialist of the triplet and the generalization teacher the
     specialist of triplet 5 on every triplet; on ministack both are scripted, and the
     generalist (or a policy path) is a learned robotime policy."""
-    from robotime.policy import load_policy
-
     check_teacher_name(task, name)
     path = _policy_path(name)
     if path is not None:
-        return load_policy(path)
+        return policy_loader()(path)
     if task == "rgb-stacking":
         return SpecialistTeacher(RGB_GENERALIZATION_SPECIALIST if name == "generalization" else triplet)
     return ScriptedTeacher(name)
