@@ -194,7 +194,7 @@ BEFORE_FIELD: dict[str, Any] = {
     "mpo_per_dimension": True, "mpo_init_temperature": 10.0, "mpo_init_alpha_mean": 10.0,
     "mpo_init_alpha_gripper": 10.0, "mpo_dual_lr": 1e-2,
     # settings of format 3 that are new mechanisms, off before
-    "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2,
+    "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2, "teacher_proposals": False,
     # changes no training; the results of older runs are upgraded to the controller "auto" deploys
     "deploy": "auto",
 }

@@ -61,6 +61,11 @@ def test_n_step_targets_worked_by_hand(rng: np.random.Generator) -> None:
         for dist in ("behaviour", "teacher"):
             for param, value in episode[dist].items():
                 np.testing.assert_array_equal(batch[dist][param][i], value[t])
+        # the teacher at the next observation, stored for every step but the final observation's
+        assert batch["next_teacher_valid"][i] == (nxt < 4)
+        if nxt < 4:
+            for param, value in episode["teacher"].items():
+                np.testing.assert_array_equal(batch["next_teacher"][param][i], value[nxt])
     assert not batch["from_offline"].any()
 
 

@@ -1,7 +1,8 @@
 """The sample-efficiency mechanisms of the learner: fused updates, a critic ensemble with
-RLPD's clipped target, LayerNorm through the critic."""
+RLPD's clipped target, LayerNorm through the critic, IBRL's teacher proposals."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +11,11 @@ import pytest
 
 from robotime.agents import CriticConfig, Learner
 from robotime.agents import critic as critic_lib
+from robotime.data.episodes import EpisodeStore
+from robotime.run.student import ProposalController
+from robotime.study.grid import summarise
 from test_learner import CONFIG, SPEC, STATE_KEYS, make_batch
+from tiny_runs import tiny_run
 
 
 def test_k_fused_updates_equal_k_single_updates():
@@ -86,3 +91,80 @@ def test_critic_layer_norm_normalises_every_critic_layer_and_no_actor_layer():
     assert norms(state.actor_params) == norms(plain.actor_params) == 1
     _, metrics = learner.update(state, make_batch(), jax.random.PRNGKey(1))
     assert np.isfinite(float(metrics["critic_loss"]))
+
+
+def test_the_proposal_target_takes_the_higher_valued_proposal_where_the_teacher_is_stored():
+    atoms = jnp.array([0.0, 1.0, 2.0])
+    actor = jnp.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # values 1, 2, 0
+    teacher = jnp.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, 0.5, 0.5]])  # values 2, 1, 1.5
+    valid = jnp.array([True, True, False])  # the third's next state is an episode's final observation
+    probs, taken = critic_lib.proposal_target_probs(atoms, actor, teacher, valid)
+    np.testing.assert_array_equal(taken, [True, False, False])
+    np.testing.assert_allclose(probs, [teacher[0], actor[1], actor[2]])
+
+
+def _proposal_batch(valid: bool) -> dict:
+    batch = make_batch()
+    return {**batch, "next_teacher": make_batch(seed=5)["teacher"],
+            "next_teacher_valid": np.full(len(batch["returns"]), valid)}
+
+
+def test_teacher_proposals_change_the_update_only_where_the_teacher_is_stored():
+    plain = Learner("r-crr", SPEC, CONFIG, obs_keys=STATE_KEYS)
+    proposing = Learner("r-crr", SPEC, dataclasses.replace(CONFIG, critic=dataclasses.replace(
+        CONFIG.critic, teacher_proposals=True)), obs_keys=STATE_KEYS)
+    state = plain.init(jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(1)
+    reference, _ = plain.update(state, make_batch(), key)
+    unstored, metrics = proposing.update(state, _proposal_batch(False), key)
+    assert float(metrics["teacher_proposal_taken"]) == 0.0
+    for a, b in zip(jax.tree.leaves(reference), jax.tree.leaves(unstored)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    stored, metrics = proposing.update(state, _proposal_batch(True), key)
+    assert 0.0 < float(metrics["teacher_proposal_taken"]) < 1.0  # an untrained critic prefers some of each
+    moved = [not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(reference.critic_params),
+                                                      jax.tree.leaves(stored.critic_params))]
+    assert any(moved)
+    with pytest.raises(ValueError, match="next_teacher"):
+        proposing.update(state, make_batch(), key)
+
+
+class _Fixed:
+    """A controller that always proposes one action and counts its resets."""
+
+    def __init__(self, action: list[float]) -> None:
+        self.action, self.resets = np.asarray(action, np.float32), 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        return self.action
+
+
+def test_the_proposal_controller_takes_the_action_the_critic_values_higher():
+    student, teacher = _Fixed([0.1, 0.0, 0.0, 0.0, 1.0]), _Fixed([-0.5, 0.0, 0.0, 0.0, 0.0])
+    values = {"x": 1.0}
+
+    def q_values(obs: dict, actions: np.ndarray) -> np.ndarray:
+        return actions[:, 0] * values["x"]  # the critic prefers a larger first coordinate when x > 0
+
+    controller = ProposalController(student, teacher, q_values)
+    controller.reset()
+    assert (student.resets, teacher.resets) == (1, 1)
+    np.testing.assert_array_equal(controller({}), student.action)
+    values["x"] = -1.0
+    np.testing.assert_array_equal(controller({}), teacher.action)
+
+
+def test_a_run_with_teacher_proposals_acts_with_both_and_evaluates_the_pair(tmp_path):
+    run = tiny_run(tmp_path / "ibrl", method="r-crr", budget=2, offline_fraction=0.5, updates_per_step=0.05,
+                   teacher_proposals=True)
+    result = json.loads((run / "result.json").read_text())
+    assert 0.0 <= result["final_proposals_success"] <= 1.0
+    assert summarise([result], lambda r: r["method"])["r-crr"]["proposals_mean"] == result["final_proposals_success"]
+    (episode, _), = EpisodeStore(run / "online").episodes()
+    taught = np.all(np.isclose(episode["behaviour"]["mean"], episode["teacher"]["mean"], atol=1e-6), axis=-1)
+    # an untrained critic takes some of the teacher's proposals and some of the student's; the
+    # stored behaviour is the distribution of the action taken
+    assert 0 < taught.sum() < len(taught)

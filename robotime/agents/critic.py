@@ -22,6 +22,11 @@ instead: the critic then values the deterministic policy that is evaluated and d
 not the sampled one the student acts with online (a sampled policy that hesitates moves
 on by chance, so to its critic waiting costs little).
 
+Teacher proposals (``teacher_proposals``, IBRL: Hu et al. 2023): the teacher's action at
+s_{t+m} (sampled from its distribution stored with the replay, or its mode) stands beside the
+actor's, and the target bootstraps from the higher-valued of the two,
+Z'(s', argmax_{a in {a_pi, a_teacher}} Q'(s', a)) (``proposal_target_probs``).
+
 Target network: Polyak averaging ``target <- (1 - tau) target + tau online`` each step,
 or a periodic copy every ``target_period`` steps (``CriticConfig.target_update``).
 """
@@ -61,6 +66,10 @@ class CriticConfig:
     ensemble: int = setting(1, "critics in the ensemble; the TD target comes from the lowest-valued of a random "
                                "subset (ensemble_subset), the actor's weights from their mean (RLPD)")
     ensemble_subset: int = setting(2, "members of the ensemble each TD target chooses among")
+    teacher_proposals: bool = setting(
+        False, "IBRL's rule: the teacher proposes an action beside the actor's and the critic takes the "
+               "higher-valued one, in the TD target and when the student acts online; the student with the "
+               "teacher's proposals is evaluated beside the deployed controller (result: final_proposals_success)")
 
     def __post_init__(self) -> None:
         check_choices(self)
@@ -112,6 +121,18 @@ def ensemble_target_probs(atoms: Array, next_probs: Array, key: Array, subset: i
     lowest = jnp.argmin(jnp.take_along_axis(values, drawn, axis=-1), axis=-1)
     chosen = jnp.take_along_axis(drawn, lowest[:, None], axis=-1)[:, 0]
     return next_probs[chosen, jnp.arange(batch)], chosen
+
+
+def proposal_target_probs(atoms: Array, actor_probs: Array, teacher_probs: Array, valid: Array
+                          ) -> tuple[Array, Array]:
+    """IBRL's next-state distribution (Hu et al. 2023, the bootstrap of its TD target): of the actor's
+    proposal and the teacher's, the distribution of the one with the higher expected value,
+    Z'(s', argmax_{a in {a_pi, a_teacher}} Q'(s', a)); the actor's where the teacher's
+    distribution at s' is not stored (``valid`` False: an episode's final observation).
+
+    ``actor_probs, teacher_probs (B, A)``, ``valid (B,)`` -> ``(probs (B, A), teacher taken (B,))``."""
+    taken = valid & (jnp.sum(teacher_probs * atoms, -1) > jnp.sum(actor_probs * atoms, -1))
+    return jnp.where(taken[:, None], teacher_probs, actor_probs), taken
 
 
 def n_step_target(atoms: Array, returns: Array, bootstrap_discount: Array, next_probs: Array) -> Array:

@@ -7,7 +7,8 @@ jit-compiled ``update(state, batch, rng) -> (state, metrics)`` that, in one pass
 2. (methods with a critic) encodes the states once with the critic, takes the n-step
    categorical TD loss of the batch actions against the target critic at
    ``next_obs`` with next actions sampled from the current policy, or its mode
-   (``CriticConfig.td_next_action``; critic.py),
+   (``CriticConfig.td_next_action``; critic.py), the teacher's proposal beside them with
+   ``CriticConfig.teacher_proposals`` (IBRL; the batch's ``next_teacher``),
 3. draws the method's prior actions (methods.py), evaluates the critic head on them
    (and, for "advantage" weights, on N current-policy samples for the baseline) with
    the state encoding reused, turns Q-values into weights (objective.py),
@@ -135,6 +136,8 @@ class Learner:
       sampled actions and the distribution to store as the step's behaviour.
     - ``mode_action(state.actor_params, obs) -> (B, action_dims)`` (jit): evaluation action.
     - ``distribution(state.actor_params, obs) -> params`` (jit): the policy's action distribution.
+    - ``q_values(state.critic_params, obs, actions (B, K, action_dims)) -> (B, K)`` (jit): the
+      critic's expected Q of K actions per state (the members' mean with an ensemble).
     - ``state_to_bytes(state)`` / ``state_from_bytes(data)``: checkpoints.
 
     Observations are batched dicts (leading axis B); images uint8.
@@ -162,6 +165,7 @@ class Learner:
         self.act = jax.jit(self._act)
         self.mode_action = jax.jit(self._mode_action)
         self.distribution = jax.jit(self._distribution)
+        self.q_values = jax.jit(self._q_values)
 
     def init(self, rng: Array) -> LearnerState:
         actor_key, critic_key = jax.random.split(rng)
@@ -208,6 +212,14 @@ class Learner:
             return self.critic.apply(critic_params, features[0], actions, method=Critic.head)[None]
         return jax.vmap(lambda p, f: self.critic.apply(p, f, actions, method=Critic.head))(critic_params, features)
 
+    def _target_probs(self, probs: Array, rng: Array) -> Array:
+        """The TD target's next-state distribution ``(B, A)`` of the members' ``(E, B, A)``: the
+        only member's, or the ensemble's clipped choice (``critic.ensemble_target_probs``)."""
+        if self.config.critic.ensemble == 1:
+            return probs[0]
+        return critic_lib.ensemble_target_probs(self.atoms, probs, jax.random.fold_in(rng, 1),
+                                                self.config.critic.ensemble_subset)[0]
+
     # ---------------------------------------------------------------- acting
     def _act(self, actor_params: Params, obs: Mapping[str, Array], rng: Array) -> tuple[Array, dict[str, Array]]:
         """Sampled actions ``(B, action_dims)`` and the distribution params to store as behaviour."""
@@ -224,6 +236,12 @@ class Learner:
         """The deterministic (evaluation) action ``(B, action_dims)``."""
         return distributions.mode(self._distribution(actor_params, obs), xp=jnp)
 
+    def _q_values(self, critic_params: Params, obs: Mapping[str, Array], actions: Array) -> Array:
+        """Expected Q ``(B, K)`` of ``actions (B, K, action_dims)``: the members' mean."""
+        _check_obs(obs, self.spec, "obs")
+        logits = self._head(critic_params, self._encode(critic_params, obs), actions)
+        return jnp.mean(expected_q(logits, self.atoms), axis=0)
+
     # ---------------------------------------------------------------- learning
     def _check_batch(self, batch: Mapping[str, Any]) -> None:
         missing = [k for k in ("obs",) + self.method.batch_keys if k not in batch]
@@ -234,6 +252,11 @@ class Learner:
         dims = self.layout.action_dims
         if "actions" in self.method.batch_keys and batch["actions"].shape != (size, dims):
             raise ValueError(f"batch['actions'] must be ({size}, {dims}); got {batch['actions'].shape}")
+        if self.method.needs_critic and self.config.critic.teacher_proposals:
+            missing = [k for k in ("next_teacher", "next_teacher_valid") if k not in batch]
+            if missing:
+                raise ValueError(f"teacher_proposals needs batch entries {missing} (Replay.sample gives them); the "
+                                 f"batch has {sorted(batch)}")
         if self.method.needs_critic:
             _check_obs(batch["next_obs"], self.spec, "batch['next_obs']")
             for k in ("returns", "bootstrap_discount"):
@@ -281,13 +304,18 @@ class Learner:
                 else:
                     next_actions = sample_actions(next_policy, next_key, cfg.critic.td_next_samples)
                 target_params = state.target_critic_params
-                next_logits = self._head(target_params, self._encode(target_params, batch["next_obs"]), next_actions)
-                next_probs = critic_lib.mixture_probs(next_logits)  # (E, B, A)
-                if cfg.critic.ensemble == 1:
-                    next_probs = next_probs[0]
-                else:
-                    next_probs, _ = critic_lib.ensemble_target_probs(self.atoms, next_probs, jax.random.fold_in(rng, 1),
-                                                                      cfg.critic.ensemble_subset)
+                next_features = self._encode(target_params, batch["next_obs"])
+                next_probs = self._target_probs(critic_lib.mixture_probs(self._head(
+                    target_params, next_features, next_actions)), rng)  # (B, A)
+                if cfg.critic.teacher_proposals:
+                    teacher_next = batch["next_teacher"]
+                    proposal = (distributions.mode(teacher_next, xp=jnp)[:, None] if cfg.critic.td_next_action == "mode"
+                                else sample_actions(teacher_next, jax.random.fold_in(rng, 2), 1))
+                    teacher_probs = self._target_probs(jax.nn.softmax(self._head(
+                        target_params, next_features, proposal)[:, :, 0], axis=-1), rng)
+                    next_probs, taken = critic_lib.proposal_target_probs(self.atoms, next_probs, teacher_probs,
+                                                                         batch["next_teacher_valid"])
+                    metrics["teacher_proposal_taken"] = jnp.mean(taken)
                 critic_loss = jnp.mean(critic_lib.categorical_td_loss(  # each member's, to the one target
                     self.atoms, q_logits, batch["returns"], batch["bootstrap_discount"], next_probs))
                 metrics["td_clipped"] = jnp.mean(critic_lib.clipped_target_mass(

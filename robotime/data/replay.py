@@ -12,6 +12,8 @@ n-step targets. For a sampled step t of an episode of length T, with m = min(n, 
     returns            = sum_{k<m} γ^k (prod_{j<k} d_{t+j}) r_{t+k}
     bootstrap_discount = γ^m prod_{j<m} d_{t+j}
     next_obs           = observation t+m
+    next_teacher       = the teacher's distribution at observation t+m, where one is stored
+                         (``next_teacher_valid``; not at an episode's final observation)
 
 Episodes end by truncation, so windows stop at the episode end and bootstrap from the
 final observation; a true terminal (d = 0) zeroes every later reward and the bootstrap.
@@ -45,8 +47,8 @@ def _layout(episode_obs_spec: Mapping[str, Mapping[str, Any]], action: ActionLay
 
 
 def _empty_batch(layout: Layout, batch_size: int) -> Batch:
-    """Uninitialised batch arrays: obs/next_obs/behaviour/teacher nested, the rest flat."""
-    batch: Batch = {"obs": {}, "next_obs": {}, "behaviour": {}, "teacher": {}}
+    """Uninitialised batch arrays: obs/next_obs/behaviour/teacher/next_teacher nested, the rest flat."""
+    batch: Batch = {"obs": {}, "next_obs": {}, "behaviour": {}, "teacher": {}, "next_teacher": {}}
     for key, (shape, dtype) in layout.items():
         head, _, sub = key.partition("/")
         if head == "obs":
@@ -54,9 +56,12 @@ def _empty_batch(layout: Layout, batch_size: int) -> Batch:
             batch["next_obs"][sub] = np.empty((batch_size, *shape), dtype)
         elif sub:
             batch[head][sub] = np.empty((batch_size, *shape), dtype)
+            if head == "teacher":
+                batch["next_teacher"][sub] = np.empty((batch_size, *shape), dtype)
     batch["actions"] = np.empty((batch_size, layout["actions"][0][0]), np.float32)
     batch["returns"] = np.empty((batch_size,), np.float32)
     batch["bootstrap_discount"] = np.empty((batch_size,), np.float32)
+    batch["next_teacher_valid"] = np.empty((batch_size,), np.bool_)
     batch["from_offline"] = np.empty((batch_size,), np.bool_)
     return batch
 
@@ -209,6 +214,9 @@ class Replay:
                 np.take(array, after, axis=0, out=batch["next_obs"][sub][rows], mode="wrap")
             elif head in DIST_KEYS:
                 np.take(array, start, axis=0, out=batch[head][sub][rows], mode="wrap")
+                if head == "teacher":
+                    np.take(array, after, axis=0, out=batch["next_teacher"][sub][rows], mode="wrap")
+        batch["next_teacher_valid"][rows] = np.take(self._remaining, after, mode="wrap") > 0
         np.take(self._arrays["actions"], start, axis=0, out=batch["actions"][rows], mode="wrap")
 
 

@@ -53,7 +53,7 @@ from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
 from robotime.run.parallel import ActorPool, PublishedPolicy
 from robotime.run.results import CONTROLLERS, RESULT_FORMAT, controller_fields, deployed_controller, redeploy, upgrade_result
-from robotime.run.student import build_learner, student_actor, student_keys, student_view
+from robotime.run.student import ProposalController, build_learner, student_actor, student_keys, student_view
 from robotime.spaces import action_layout, batch_obs
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, check_teacher
@@ -181,13 +181,16 @@ class Run:
             self.normalizer.save(path)
 
     def _student_actor(self, learner: Learner, state: LearnerState, key: jax.Array):
-        return student_actor(learner, state.actor_params, self._student_obs, key)
+        proposals = (state.critic_params, self.teacher) if self.config.teacher_proposals else None
+        return student_actor(learner, state.actor_params, self._student_obs, key, proposals)
 
     def _evaluate(self, learner: Learner, state: LearnerState, episodes: int, label: str,
                   acting: str = "mode") -> EvalResult:
         """Success on the run's evaluation seeds of the student acting by ``acting``: its
         "mode" (the paper's evaluation), its mode arm with the "switch" gripper rule
-        (``robotime.gripper``), or "sampled" actions, as it acts online."""
+        (``robotime.gripper``), "sampled" actions, as it acts online, or "proposals": its
+        deployed controller beside the teacher's, the critic taking the higher-valued action
+        (``run.student.ProposalController``; on the run's environment, which the teacher reads)."""
         counter = iter(range(1 << 30))
         key = jax.random.PRNGKey(EVAL_SEED_OFFSET + self.config.seed)
 
@@ -199,8 +202,20 @@ class Run:
             params = learner.distribution(state.actor_params, self._student_obs(obs))
             return ActionDistribution.from_params(jax.device_get(params))
 
-        policy = sampled if acting == "sampled" else DeterministicController(distribution, CONTROLLERS[acting])
-        return evaluate(self.eval_env, policy, episodes, seed=self.config.seed, description=label,
+        def q_values(obs: dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
+            return np.asarray(learner.q_values(state.critic_params, self._student_obs(batch_obs(obs)), actions[None]))[0]
+
+        env = self.eval_env
+        if acting == "sampled":
+            policy = sampled
+        elif acting == "proposals":
+            rule = CONTROLLERS[self.deployed]
+            policy = ProposalController(DeterministicController(distribution, rule),
+                                        DeterministicController(self.teacher, rule), q_values)
+            env = self.env
+        else:
+            policy = DeterministicController(distribution, CONTROLLERS[acting])
+        return evaluate(env, policy, episodes, seed=self.config.seed, description=label,
                         show_progress=self.show_progress)
 
     def _teacher_success(self, acting: str = "mode") -> EvalResult:
@@ -333,7 +348,8 @@ class Run:
         def publish() -> tuple[Any, int]:
             host = jax.device_get(s.state.actor_params)
             steps = s.progress.gradient_steps
-            return ray.put(PublishedPolicy(steps, host, self.normalizer)), steps
+            critic = jax.device_get(s.state.critic_params) if c.teacher_proposals else None
+            return ray.put(PublishedPolicy(steps, host, self.normalizer, critic)), steps
 
         with ray_session(self.ray_address, c.actors):
             pool = ActorPool(c, c.actors)
@@ -405,13 +421,18 @@ class Run:
         deployed = self.deployed
         s.recorder.eval(s.progress.gradient_steps, s.used, len(s.online_eps), students[deployed])
         sampled = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, sampled actions", acting="sampled")
+        proposals = {}
+        if c.teacher_proposals:
+            both = self._evaluate(s.learner, s.state, c.eval_episodes, "final eval, with the teacher's proposals",
+                                  acting="proposals")
+            proposals = {"final_proposals_success": both.success, "final_proposals_ci95": list(both.ci95)}
         online_eps = s.online_eps
         result = {
             "method": m.name, **self._what_ran(),
             "obs_mode": c.obs_mode, "budget": c.budget, "offline_fraction": c.offline_fraction, "seed": c.seed,
             "beta": m.beta, "gripper_beta": m.gripper_beta, "eta": c.eta,
             **controller_fields(deployed, students, teachers), "eval_episodes": c.eval_episodes,
-            "final_sampled_success": sampled.success, "final_sampled_ci95": list(sampled.ci95),
+            "final_sampled_success": sampled.success, "final_sampled_ci95": list(sampled.ci95), **proposals,
             "episodes_used": s.used, "offline_episodes": len(s.offline_eps), "online_episodes": len(online_eps),
             "online_student_success": float(np.mean([episode_success(e) for e in online_eps])) if online_eps else None,
             "gradient_steps": s.progress.gradient_steps, "updates_per_step": c.updates_per_step,

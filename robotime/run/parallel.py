@@ -49,6 +49,7 @@ class PublishedPolicy:
     gradient_steps: int
     actor_params: Any  # host arrays
     normalizer: ObsNormalizer | None
+    critic_params: Any = None  # host arrays, where the student acts with the teacher's proposals
 
 
 class EpisodeActor(Protocol):
@@ -74,7 +75,8 @@ class SimulatorActor:
     def episode(self, policy: PublishedPolicy, seed: int, key: int) -> dict:
         view = functools.partial(student_view, keys=self.keys, normalizer=policy.normalizer,
                                  previous_action=self.previous_action)
-        act = student_actor(self.learner, policy.actor_params, view, jax.random.PRNGKey(key))
+        proposals = None if policy.critic_params is None else (policy.critic_params, self.teacher)
+        act = student_actor(self.learner, policy.actor_params, view, jax.random.PRNGKey(key), proposals)
         return rollout(self.env, act, self.teacher, seed=seed)
 
 

@@ -1,6 +1,6 @@
 """The student as the run's learner process and its actors both build it: the observations it
 sees (``student_keys``, ``student_view``), its networks and update (``build_learner``) and how it
-acts online (``student_actor``)."""
+acts online (``student_actor``, with the teacher's proposals where the run takes them)."""
 
 from __future__ import annotations
 
@@ -15,9 +15,11 @@ from robotime.agents.learner import Learner
 from robotime.config import ConfigError, RunConfig
 from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import ActionDistribution
+from robotime.gripper import DeterministicController
 from robotime.run.actors import Actor
 from robotime.run.budget import awac_schedule_steps
 from robotime.spaces import PREVIOUS_ACTION, action_layout, batch_obs
+from robotime.teachers.base import Teacher
 
 
 def student_keys(space: gym.spaces.Dict, obs_mode: str, previous_action: str = "none") -> tuple[str, ...]:
@@ -67,13 +69,47 @@ def student_view(obs: dict[str, np.ndarray], keys: Sequence[str], normalizer: Ob
     return seen
 
 
-def student_actor(learner: Learner, actor_params: object, view: Callable[[dict], dict], key: jax.Array) -> Actor:
+def student_actor(learner: Learner, actor_params: object, view: Callable[[dict], dict], key: jax.Array,
+                  proposals: tuple[object, Teacher] | None = None) -> Actor:
     """Act online as the student does: a sample of its policy at ``actor_params``, with the
-    distribution it was sampled from (the step's behaviour distribution)."""
+    distribution it was sampled from (the step's behaviour distribution). With ``proposals``
+    ``(critic_params, teacher)`` (``CriticConfig.teacher_proposals``, IBRL), a sample of the
+    teacher's distribution stands beside it and the critic takes the higher-valued of the two;
+    the behaviour stored is the distribution of the action taken."""
     counter = iter(range(1 << 30))
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)))  # the teacher's samples
 
     def act(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:
-        action, params = learner.act(actor_params, view(batch_obs(obs)), jax.random.fold_in(key, next(counter)))
-        return np.asarray(action[0]), ActionDistribution.from_params(jax.device_get(params))
+        batched = batch_obs(obs)
+        seen = view(batched)
+        action, params = learner.act(actor_params, seen, jax.random.fold_in(key, next(counter)))
+        action, student = np.asarray(action[0]), ActionDistribution.from_params(jax.device_get(params))
+        if proposals is None:
+            return action, student
+        critic_params, teacher = proposals
+        taught = teacher(batched)
+        proposal = taught.sample(rng)[0].astype(np.float32)
+        q = np.asarray(learner.q_values(critic_params, seen, np.stack([action, proposal])[None]))[0]
+        return (proposal, taught) if q[1] > q[0] else (action, student)
 
     return act
+
+
+class ProposalController:
+    """IBRL's deployment: the student's deployed controller and the teacher's side by side, the
+    critic ``q_values(obs, actions (2, action_dims)) -> (2,)`` taking the higher-valued of their
+    actions at each step. Both controllers advance every step, each gripper rule following its
+    own proposals; ``reset()`` at an episode's start resets both."""
+
+    def __init__(self, student: DeterministicController, teacher: DeterministicController,
+                 q_values: Callable[[dict, np.ndarray], np.ndarray]) -> None:
+        self.student, self.teacher, self.q_values = student, teacher, q_values
+
+    def reset(self) -> None:
+        self.student.reset()
+        self.teacher.reset()
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        proposals = np.stack([self.student(obs), self.teacher(obs)]).astype(np.float32)
+        q = self.q_values(obs, proposals)
+        return proposals[1] if q[1] > q[0] else proposals[0]

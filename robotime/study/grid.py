@@ -176,7 +176,7 @@ def _mean_of(rs: list[dict], field: str) -> float | None:
 def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, dict]:
     """Mean and standard deviation over seeds of the deployed controller's success
     (run/results.py) and of the mode controller's, and means of the other rates (the
-    switch controller, sampled actions, red on blue at some step, the run's own student
+    switch controller, sampled actions, with the teacher's proposals, red on blue at some step, the run's own student
     episodes, the teacher's by the deployed and the mode controller), per ``key(result)``."""
     groups: dict[Any, list[dict]] = {}
     for r in results:
@@ -192,6 +192,7 @@ def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, 
                       "mode_mean": mode_mean, "mode_std": mode_std,
                       "switch_mean": _mean_of(rs, "final_switch_success"),
                       "sampled_mean": _mean_of(rs, "final_sampled_success"),
+                      "proposals_mean": _mean_of(rs, "final_proposals_success"),
                       "any_step_mean": _mean_of(rs, "final_any_step_success"),
                       "online_student_success_mean": _mean_of(rs, "online_student_success"),
                       "teacher_mean": _mean_of(rs, "teacher_success"),
@@ -253,6 +254,10 @@ def sweep_table(study: dict, results: list[dict]) -> str:
                     else f"{100 * summary[(m, v)]['sampled_mean']:7.1f}%")
     if sampled:
         rows += ["the same students acting with sampled actions (mean over the seeds):"] + sampled
+    proposing = _rows(methods, values, widths, lambda m, v: None if summary.get((m, v), {}).get("proposals_mean") is None
+                      else f"{100 * summary[(m, v)]['proposals_mean']:7.1f}%")
+    if proposing:
+        rows += ["the same students with the teacher's proposals, the critic choosing (mean over the seeds):"] + proposing
     steps = _rows(methods, values, widths, lambda m, v: None if (m, v) not in summary
                   else f"{summary[(m, v)]['gradient_steps']:d}")
     rows += ["gradient steps of each point:"] + steps
