@@ -223,8 +223,9 @@ def _given_config_fields(args: argparse.Namespace) -> dict:
 
 def _run_config(args: argparse.Namespace):
     from robotime.config import RunConfig
+    from robotime.presets import preset_settings
 
-    return RunConfig(**_given_config_fields(args))
+    return RunConfig(**{**preset_settings(args.preset or []), **_given_config_fields(args)})
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -268,7 +269,7 @@ def _study(args: argparse.Namespace) -> int:
     done = iter(range(1, len(points) + 1))
 
     def show(point, r: dict) -> None:
-        print(f"[{next(done)}/{len(points)} new] {r['method']} {args.sweep}={getattr(point.config, args.sweep)} "
+        print(f"[{next(done)}/{len(points)} new] {point.row} {args.sweep}={getattr(point.config, args.sweep)} "
               f"seed {r['seed']}: success {100 * r['final_success']:.1f} % (teacher {100 * r['teacher_success']:.1f} %, "
               f"{r['deployed']} controller), "
               f"{r['wall_seconds']:.0f} s", flush=True)
@@ -347,11 +348,15 @@ def _demo(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from robotime.gripper import GRIPPER_RULES
+    from robotime.presets import PRESETS
 
     parser = argparse.ArgumentParser(prog="robotime", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("train", help="one budgeted training run (resumes from --out)")
+    p.add_argument("--preset", nargs="+", choices=sorted(PRESETS),
+                   help="start from these named settings (robotime.presets: paper, rlpd, ibrl), in order; the "
+                        "settings given here override them")
     _add_run_config_args(p)
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -371,7 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep", required=True, help="the swept setting: any of the settings below but the method, the "
                                                   "seed and layer sizes")
     p.add_argument("--values", nargs="+", required=True, help="the swept values")
-    p.add_argument("--methods", nargs="+", required=True)
+    p.add_argument("--methods", nargs="+", required=True,
+                   help="the rows: methods, each optionally with presets, METHOD+PRESET... (r-crr+paper, r-crr+ibrl); "
+                        "a row's presets override the settings below")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--workers", type=int, default=1, help="runs in parallel (processes, or a local Ray's CPUs)")
     p.add_argument("--ray", action="store_true", help="run the points as Ray tasks on a local Ray that robotime "

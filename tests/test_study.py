@@ -161,6 +161,41 @@ def test_without_an_offline_fraction_each_method_gets_its_own(tmp_path):
     assert given[0].config.offline_fraction == 0.3
 
 
+def test_a_row_with_presets_is_its_method_with_their_settings_over_the_shared_ones(tmp_path):
+    points = make_grid({"batch_size": 256, "updates_per_step": 1.0}, ["r-crr", "r-crr+paper", "r-crr+paper+ibrl"],
+                       "budget", [10], [0], tmp_path)
+    plain, paper, both = (p.config for p in points)
+    assert {p.config.method for p in points} == {"r-crr"}
+    assert (plain.batch_size, plain.updates_per_step, plain.teacher_proposals) == (256, 1.0, False)
+    assert (paper.batch_size, paper.updates_per_step, paper.teacher_proposals) == (64, 0.2, False)
+    assert (both.batch_size, both.teacher_proposals) == (64, True)
+    assert [p.out.relative_to(tmp_path).parts[0] for p in points] == ["r-crr", "r-crr+paper", "r-crr+paper+ibrl"]
+    with pytest.raises(ConfigError, match="unknown preset 'papr'"):
+        make_grid({}, ["r-crr+papr"], "budget", [10], [0], tmp_path / "typo")
+    with pytest.raises(ConfigError, match="sweeps 'batch_size'"):
+        make_grid({}, ["r-crr+paper"], "batch_size", [32], [0], tmp_path / "swept")
+
+
+def test_a_study_reports_its_rows_by_their_names_and_train_starts_from_a_preset(tmp_path, capsys):
+    # dagger-mixed learns from both sources with no critic to compile; the paper's preset gives
+    # it batches of 64 and one update per 5 student steps (20 on its one episode of 100 steps)
+    at = TINY_ARGS.index("--budget")
+    unswept = TINY_ARGS[:at] + TINY_ARGS[at + 2:]  # the study sweeps the budget
+    assert main(["study", "--sweep", "budget", "--values", "2", "--methods", "dagger-mixed", "dagger-mixed+paper",
+                 "--seeds", "0", "--out", str(tmp_path / "s"), *unswept]) == 0
+    assert "dagger-mixed+paper budget=2 seed 0" in capsys.readouterr().out
+    _, results = load_study(tmp_path / "s")
+    assert sorted((r["method"], r["gradient_steps"]) for r in results) == [("dagger-mixed", 1),
+                                                                           ("dagger-mixed+paper", 20)]
+    assert "dagger-mixed+paper" in (tmp_path / "s" / "table.txt").read_text()
+    assert RunConfig.load(tmp_path / "s" / "dagger-mixed+paper" / "budget=2" / "s0" / "config.json").batch_size == 64
+    assert main(["train", "--preset", "paper", "--method", "dagger-mixed", "--out", str(tmp_path / "t"), *TINY_ARGS,
+                 "--dataset-cache", str(tmp_path / "s" / "datasets")]) == 0
+    stored = RunConfig.load(tmp_path / "t" / "config.json")
+    assert (stored.batch_size, stored.updates_per_step) == (8, 0.01)  # the flags given, over the preset's
+    assert stored.offline_updates == 2 and stored.offline_batch_fraction == 0.5
+
+
 def test_gaps_to_the_best_method_are_paired_over_the_seeds_both_finished():
     def result(method, seed, success):
         return {"method": method, "value": 300, "seed": seed, "deployed": "switch", "final_success": success,

@@ -19,6 +19,7 @@ import numpy as np
 
 from robotime.agents.methods import get_method
 from robotime.config import SETTINGS, ConfigError, RunConfig, setting_kind
+from robotime.presets import split_row
 from robotime.processes import WorkerDied, worker_pool
 from robotime.run.collect import collect_teacher_episodes
 from robotime.run.loop import dataset_dir, train
@@ -38,10 +39,12 @@ OFFLINE_FRACTION_OF_DATA = {"D": 1.0, "B": 0.0, "D+B": 0.5, "scheduled": 0.5}
 
 @dataclass(frozen=True)
 class GridPoint:
-    """One run of a study: its config and its run directory."""
+    """One run of a study: its config, its run directory and its row (the method, with any
+    presets: ``robotime.presets``)."""
 
     config: RunConfig
     out: Path
+    row: str
 
 
 def _point_dir(out: Path, method: str, param: str, value: Any, seed: int) -> Path:
@@ -50,8 +53,9 @@ def _point_dir(out: Path, method: str, param: str, value: Any, seed: int) -> Pat
 
 def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: Sequence[Any],
               seeds: Sequence[int], out: str | Path) -> list[GridPoint]:
-    """Every (method, value, seed) point as a validated RunConfig; ``base`` holds the
-    settings shared by all points; without an ``offline_fraction`` there each method gets
+    """Every (method, value, seed) point as a validated RunConfig; a method may be a row
+    ``METHOD+PRESET...`` (``robotime.presets``), its presets over the shared settings;
+    ``base`` holds the settings shared by all points; without an ``offline_fraction`` there each method gets
     its own (``OFFLINE_FRACTION_OF_DATA``), and without a ``dataset_cache`` the teacher data
     goes under ``out/datasets`` (studies begun before that keep the default cache). Writes
     ``study.json`` describing the study: a grid run
@@ -69,14 +73,18 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
     if "dataset_cache" not in base and (stored is None or "dataset_cache" in stored["base"]):
         base = {**base, "dataset_cache": str(out / "datasets")}  # a study's teacher data stays under it
 
-    def fraction(method: str) -> dict[str, float]:
-        if "offline_fraction" in base or param == "offline_fraction":
-            return {}
-        return {"offline_fraction": OFFLINE_FRACTION_OF_DATA[get_method(method).data]}
+    def settings(row: str) -> dict[str, Any]:
+        """The row's method and presets, over the shared settings, with its offline fraction."""
+        method, preset = split_row(row)
+        if param in preset:
+            raise ConfigError(f"the study sweeps {param!r}, which row {row!r}'s presets set: sweep another setting "
+                              "or leave that preset out")
+        fraction = {} if "offline_fraction" in base or param == "offline_fraction" else {
+            "offline_fraction": OFFLINE_FRACTION_OF_DATA[get_method(method).data]}
+        return {**base, **fraction, **preset, "method": method}
 
-    points = [GridPoint(RunConfig(**base, **fraction(m), method=m, seed=s, **{param: v}),
-                        _point_dir(out, m, param, v, s))
-              for m in methods for v in values for s in seeds]
+    points = [GridPoint(RunConfig(**settings(row), seed=s, **{param: v}), _point_dir(out, row, param, v, s), row)
+              for row in methods for v in values for s in seeds]
     for point in points:
         check_names(point.config)
     out.mkdir(parents=True, exist_ok=True)
@@ -148,7 +156,7 @@ def run_points(points: Sequence[GridPoint], workers: int = 1,
 def load_study(out: str | Path) -> tuple[dict, list[dict]]:
     """The study's description (values and seeds in order) and the results of its
     finished points, each with the swept value under ``"value"`` (read from the point's
-    stored config)."""
+    stored config) and its row under ``"method"`` (the method with any presets)."""
     out = Path(out)
     path = out / STUDY_FILE
     if not path.exists():
@@ -163,7 +171,7 @@ def load_study(out: str | Path) -> tuple[dict, list[dict]]:
                 run_dir = _point_dir(out, method, param, value, seed)
                 if (run_dir / "result.json").exists():
                     config = RunConfig.load(run_dir / "config.json")
-                    results.append({**load_result(run_dir), "value": getattr(config, param)})
+                    results.append({**load_result(run_dir), "value": getattr(config, param), "method": method})
     return study, results
 
 
