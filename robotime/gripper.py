@@ -4,7 +4,7 @@ switch rule, which cannot wait for ever.
 The argmax closes the gripper only where p(close) > 1/2. Where a trained student's
 p(close) sits at 0.3 at the state where it should close, its arm at rest, the argmax
 policy stands there for good; the sampled policy, the one its critic values, closes
-within a few steps (docs/findings.md, "Where R-CRR's arm stops" and "A gripper that
+within a few steps (research/findings.md, "Where R-CRR's arm stops" and "A gripper that
 cannot wait for ever").
 
 The switch rule keeps the arm at its mode and changes the gripper command when the

@@ -1,4 +1,4 @@
-"""The README's and docs/'s links point at files and headings that exist."""
+"""The links of the README, docs/ and the research log point at files and headings that exist."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from functools import cache
 from pathlib import Path
 
 ROOT = Path(__file__).parents[1]
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "research").glob("*.md"))]
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 
 

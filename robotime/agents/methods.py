@@ -23,7 +23,7 @@ from a prior, on states from a data source. A row fixes
   of the gripper's own mixture: the prior is then the product of an arm mixture (weight
   beta) and a gripper mixture (weight gripper_beta), the gripper of each sample drawn from
   the teacher with probability gripper_beta, independently of its arm (less teacher in
-  the gripper's prior than in the arm's costs R-CRR on ministack; docs/findings.md, "The
+  the gripper's prior than in the arm's costs R-CRR on ministack; research/findings.md, "The
   gripper's prior");
 - ``weight``: the rule of ``robotime.agents.objective`` ("one", "advantage",
   "softmax") with its fixed temperature ``eta`` and, for "advantage", ``max_weight``;

@@ -13,7 +13,7 @@ Version 2 (``VERSION``) widened the yaw ramp of the approach: version 1 rose to
 re-align as soon as its grasp yaw was 0.08-0.16 rad off, so over red it commanded
 "descend" and "rise" at states a student cannot tell apart (it must infer the grasp
 yaw from the objects' poses), and students stood still there
-(``benchmarks/diagnostics/standstill.py``). Now it rises only when the yaw is 0.15-0.6 rad off and
+(``research/diagnostics/standstill.py``). Now it rises only when the yaw is 0.15-0.6 rad off and
 descends while it turns the last part of the way.
 
 Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can fix:
@@ -27,7 +27,7 @@ Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can 
   slowness         state-dependent slow-down of all motion (0: none; 0.5: up to half speed),
                    which can run the episode out of time
 Two knobs change how it behaves, for studies of what students can imitate
-(``benchmarks/diagnostics/teacher_variant.py``):
+(``research/diagnostics/teacher_variant.py``):
   yaw_hold         over red, a grasp yaw still to turn stops the descent where the pinch
                    is instead of sending it up to the hover height (False, the named
                    teachers: it rises, and students, which must infer the yaw error from

@@ -28,7 +28,7 @@ Three measurements, each on the evaluation seeds of ``--seed`` (100 episodes by 
 
 Prints the numbers and writes ``benchmarks/results/placement_credit/<name>.json``.
 
-    python benchmarks/diagnostics/placement_credit.py --triplet 2 --run benchmarks/results/rcrr_budget/r-crr/budget=1000/s0
+    python research/diagnostics/placement_credit.py --triplet 2 --run benchmarks/results/rcrr_budget/r-crr/budget=1000/s0
 """
 
 from __future__ import annotations

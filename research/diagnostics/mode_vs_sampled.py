@@ -9,8 +9,8 @@ last checkpoint, is read, not evaluated again (the evaluation is seeded). With s
 runs (the seeds of one method) it also prints the mean of each rate over them and writes
 all of it to ``--out``.
 
-    python benchmarks/diagnostics/mode_vs_sampled.py runs/demo/bc [--episodes 100]
-    python benchmarks/diagnostics/mode_vs_sampled.py RUN_S0 RUN_S1 RUN_S2 --out summary.json
+    python research/diagnostics/mode_vs_sampled.py runs/demo/bc [--episodes 100]
+    python research/diagnostics/mode_vs_sampled.py RUN_S0 RUN_S1 RUN_S2 --out summary.json
 """
 
 from __future__ import annotations

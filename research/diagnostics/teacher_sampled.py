@@ -1,13 +1,13 @@
 """A ministack teacher acting with its mode and with sampled actions, on the runs' evaluation seeds.
 
 The students' mode policies fall well short of their sampled actions
-(``benchmarks/diagnostics/mode_vs_sampled.py``). This measures the same for the teacher: its
+(``research/diagnostics/mode_vs_sampled.py``). This measures the same for the teacher: its
 success on the evaluation episodes of each seed (those of ``robotime train --seed S``,
 on which ``teacher_success`` is measured) with its mode action (``teacher_success``)
 and with actions sampled from its distribution (as its dataset episodes are collected).
 Prints the rates and writes them to ``--out``.
 
-    python benchmarks/diagnostics/teacher_sampled.py --triplet 2 --seeds 0 1 2 --out benchmarks/results/teacher_sampled.json
+    python research/diagnostics/teacher_sampled.py --triplet 2 --seeds 0 1 2 --out benchmarks/results/teacher_sampled.json
 """
 
 from __future__ import annotations

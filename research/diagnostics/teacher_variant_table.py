@@ -7,7 +7,7 @@ The variant is the named teacher with ``--knob name=value`` (as in
 actions on the same evaluation episodes (seed 0). Prints the table and the weakest
 triplet, and writes the JSON (``--out``).
 
-    python benchmarks/diagnostics/teacher_variant_table.py --knob yaw_hold=true --knob grip_lead=0.009 \\
+    python research/diagnostics/teacher_variant_table.py --knob yaw_hold=true --knob grip_lead=0.009 \\
         --episodes 200 --out benchmarks/results/teacher_variants/both/teacher_table.json
 """
 

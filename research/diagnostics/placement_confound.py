@@ -2,7 +2,7 @@
 
 On ministack triplet 2 the generalization teacher's placement error points the same way
 in the world in every episode. So blue's yaw decides how far from blue's centre line red
-lands (correlation 0.89, ``benchmarks/diagnostics/placement_credit.py``), and the critics trained on
+lands (correlation 0.89, ``research/diagnostics/placement_credit.py``), and the critics trained on
 its data do not learn what moving red toward the centre line is worth. This benchmark
 trains a method from a variant of that teacher whose error turns with the state
 (``TeacherKnobs.placement_turn``: up to ``--turn`` rad either way, a smooth function of
@@ -11,7 +11,7 @@ the distractor's position), with the beta ablation's settings, through the Pytho
 run's critic as ``placement_credit.py`` does, on the variant's episodes, and writes
 ``<out>/placement_confound.json``.
 
-    python benchmarks/diagnostics/placement_confound.py --method crr --out benchmarks/results/placement_confound/crr-s0
+    python research/diagnostics/placement_confound.py --method crr --out benchmarks/results/placement_confound/crr-s0
 """
 
 from __future__ import annotations

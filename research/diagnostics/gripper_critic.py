@@ -15,7 +15,7 @@ finished ministack run with a critic, on its evaluation seeds:
 
 Prints both and writes ``<out>`` (JSON).
 
-    python benchmarks/diagnostics/gripper_critic.py RUN --episodes 100 --eta-g 0 1 0.5 0.25 0.1 --out FILE
+    python research/diagnostics/gripper_critic.py RUN --episodes 100 --eta-g 0 1 0.5 0.25 0.1 --out FILE
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Can the student's network learn from a state what the placement is worth, when told the outcome?
 
 The critics trained on ministack triplet 2 do not see that red let go nearer blue's
-centre line stacks more often (``benchmarks/diagnostics/placement_credit.py``). This benchmark asks
+centre line stacks more often (``research/diagnostics/placement_credit.py``). This benchmark asks
 whether that is the reinforcement learning or the network: it plays ``--episodes``
 teacher episodes (mode policy) whose x-y command, while carrying red near blue, is
 shifted by a random ``delta`` in [-``--spread``, ``--spread``] (action units) toward the
@@ -24,7 +24,7 @@ inputs that fit leans on most (mean |d logit / d input| times the input's spread
 ministack's observations lack. Writes
 ``benchmarks/results/placement_fit[_blue_frame].json`` (or ``--out``).
 
-    python benchmarks/diagnostics/placement_fit.py [--episodes 1000] [--spread 0.6] [--blue-frame]
+    python research/diagnostics/placement_fit.py [--episodes 1000] [--spread 0.6] [--blue-frame]
 """
 
 from __future__ import annotations

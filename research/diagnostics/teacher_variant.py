@@ -5,11 +5,11 @@ yaw_hold=true``, repeatable) of the named teacher. The run uses the β ablation'
 (triplet 2 unless ``--triplet``, budget 300, batch 256, one update per step, 15,000
 offline updates, 100 evaluation episodes), through the Python API, so the variant's
 episodes and evaluations stay in the run directory. It then classifies how the failed
-evaluation episodes end, as ``benchmarks/diagnostics/standstill.py`` does, against the variant, and
+evaluation episodes end, as ``research/diagnostics/standstill.py`` does, against the variant, and
 writes ``<out>/teacher_variant.json``. Run again on a finished directory, it only redoes
 the diagnosis.
 
-    python benchmarks/diagnostics/teacher_variant.py --knob yaw_hold=true --method r-crr --seed 0 \\
+    python research/diagnostics/teacher_variant.py --knob yaw_hold=true --method r-crr --seed 0 \\
         --out benchmarks/results/teacher_variants/yaw_hold/r-crr-s0
 """
 

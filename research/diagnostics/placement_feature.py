@@ -1,16 +1,16 @@
 """Does a student beat the teacher once its state holds where red sits on blue?
 
 On ministack triplet 2 the generalization teacher fails by where it lets red go: red's
-distance from blue's centre line decides the outcome (``benchmarks/diagnostics/placement_credit.py``),
+distance from blue's centre line decides the outcome (``research/diagnostics/placement_credit.py``),
 and neither the critics nor a supervised fit find that distance in the students' state
-(``benchmarks/diagnostics/placement_fit.py``). This benchmark hands it over: the environment is
+(``research/diagnostics/placement_fit.py``). This benchmark hands it over: the environment is
 wrapped so that every observation also holds red's x-y position in blue's frame (key
 ``red_in_blue_frame``, which the state student then sees), and a method trains on it
 with the β ablation's settings through the Python API (the run's teacher episodes and
 evaluations stay in its directory). Prints the run's result and writes
 ``<out>/placement_feature.json``.
 
-    python benchmarks/diagnostics/placement_feature.py --method r-crr --seed 0 --out benchmarks/results/placement_feature/r-crr-s0
+    python research/diagnostics/placement_feature.py --method r-crr --seed 0 --out benchmarks/results/placement_feature/r-crr-s0
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ student's mean against the teacher's, per arm dimension, in action units and in 
 standard deviations; the two policies' stds; and how often their argmax grippers agree.
 Prints one line per run and writes them all to ``--out``.
 
-    python benchmarks/diagnostics/teacher_gap.py STORE RUN [RUN ...] --out gap.json
+    python research/diagnostics/teacher_gap.py STORE RUN [RUN ...] --out gap.json
 """
 
 from __future__ import annotations
