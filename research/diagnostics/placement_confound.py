@@ -11,7 +11,7 @@ the distractor's position), with the beta ablation's settings, through the Pytho
 run's critic as ``placement_credit.py`` does, on the variant's episodes, and writes
 ``<out>/placement_confound.json``.
 
-    python research/diagnostics/placement_confound.py --method crr --out benchmarks/results/placement_confound/crr-s0
+    python research/diagnostics/placement_confound.py --method crr --out research/results/placement_confound/crr-s0
 """
 
 from __future__ import annotations

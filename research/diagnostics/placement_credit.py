@@ -26,9 +26,9 @@ Three measurements, each on the evaluation seeds of ``--seed`` (100 episodes by 
    mean Q at the last step of the episodes that succeed and of those that fail gives the
    scale.
 
-Prints the numbers and writes ``benchmarks/results/placement_credit/<name>.json``.
+Prints the numbers and writes ``research/results/placement_credit/<name>.json``.
 
-    python research/diagnostics/placement_credit.py --triplet 2 --run benchmarks/results/rcrr_budget/r-crr/budget=1000/s0
+    python research/diagnostics/placement_credit.py --triplet 2 --run research/results/rcrr_budget/r-crr/budget=1000/s0
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ with the β ablation's settings through the Python API (the run's teacher episod
 evaluations stay in its directory). Prints the run's result and writes
 ``<out>/placement_feature.json``.
 
-    python research/diagnostics/placement_feature.py --method r-crr --seed 0 --out benchmarks/results/placement_feature/r-crr-s0
+    python research/diagnostics/placement_feature.py --method r-crr --seed 0 --out research/results/placement_feature/r-crr-s0
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ toward the centre line, beside the distance-only model's for the same move, and 
 inputs that fit leans on most (mean |d logit / d input| times the input's spread). With
 ``--blue-frame`` the network also gets red's x-y position in blue's frame, a feature
 ministack's observations lack. Writes
-``benchmarks/results/placement_fit[_blue_frame].json`` (or ``--out``).
+``research/results/placement_fit[_blue_frame].json`` (or ``--out``).
 
     python research/diagnostics/placement_fit.py [--episodes 1000] [--spread 0.6] [--blue-frame]
 """
@@ -137,7 +137,7 @@ def main() -> None:
     parser.add_argument("--blue-frame", action="store_true",
                         help="also give the network red's x-y position in blue's frame (a feature ministack lacks)")
     parser.add_argument("--out", type=Path,
-                        help="results file (default benchmarks/results/placement_fit[_blue_frame].json)")
+                        help="results file (default research/results/placement_fit[_blue_frame].json)")
     args = parser.parse_args()
     env, teacher = make_env("ministack", "2"), ScriptedTeacher("generalization")
     keys = student_keys(env.observation_space, "state") + ((BLUE_FRAME_KEY,) if args.blue_frame else ())

@@ -45,7 +45,7 @@ gripper probability there is not yet past one half stays at that target for good
 
 Prints the counts and writes ``<run>/standstill.json``.
 
-    python research/diagnostics/standstill.py "benchmarks/results/dagger_standstill/dagger/budget=300/s0" [--episodes 100]
+    python research/diagnostics/standstill.py "research/results/dagger_standstill/dagger/budget=300/s0" [--episodes 100]
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ on which ``teacher_success`` is measured) with its mode action (``teacher_succes
 and with actions sampled from its distribution (as its dataset episodes are collected).
 Prints the rates and writes them to ``--out``.
 
-    python research/diagnostics/teacher_sampled.py --triplet 2 --seeds 0 1 2 --out benchmarks/results/teacher_sampled.json
+    python research/diagnostics/teacher_sampled.py --triplet 2 --seeds 0 1 2 --out research/results/teacher_sampled.json
 """
 
 from __future__ import annotations

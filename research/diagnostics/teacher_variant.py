@@ -10,7 +10,7 @@ writes ``<out>/teacher_variant.json``. Run again on a finished directory, it onl
 the diagnosis.
 
     python research/diagnostics/teacher_variant.py --knob yaw_hold=true --method r-crr --seed 0 \\
-        --out benchmarks/results/teacher_variants/yaw_hold/r-crr-s0
+        --out research/results/teacher_variants/yaw_hold/r-crr-s0
 """
 
 from __future__ import annotations

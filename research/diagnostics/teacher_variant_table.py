@@ -8,7 +8,7 @@ actions on the same evaluation episodes (seed 0). Prints the table and the weake
 triplet, and writes the JSON (``--out``).
 
     python research/diagnostics/teacher_variant_table.py --knob yaw_hold=true --knob grip_lead=0.009 \\
-        --episodes 200 --out benchmarks/results/teacher_variants/both/teacher_table.json
+        --episodes 200 --out research/results/teacher_variants/both/teacher_table.json
 """
 
 from __future__ import annotations
