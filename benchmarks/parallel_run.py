@@ -37,6 +37,7 @@ from robotime.data.episodes import EpisodeStore  # noqa: E402
 from robotime.data.replay import MixedSampler, Replay  # noqa: E402
 from robotime.run.loop import load_trained, train  # noqa: E402
 from robotime.run.parallel import PublishedPolicy, SimulatorActor  # noqa: E402
+from robotime.run.student import student_view  # noqa: E402
 
 
 def trained_seconds(run: Path) -> float:
@@ -63,16 +64,18 @@ def simulation_seconds(run: Path, config: RunConfig, episodes: int) -> float:
 def learner_seconds(run: Path, config: RunConfig, updates: int) -> float:
     """Seconds per gradient step (sampling included) on ``run``'s teacher and student episodes."""
     trained, learner, state = load_trained(run)
-    teacher_store = EpisodeStore(trained._dataset_dir())
+    teacher_store = EpisodeStore(trained.teacher_data_dir())
     offline = Replay.from_episodes([teacher_store.load(i)[0] for i in teacher_store.indices()[: config.n_offline]],
                                    offline=True)
     online = Replay.from_episodes([e for e, _ in EpisodeStore(run / "online").load_all()], offline=False)
-    sampler = MixedSampler(offline, online, trained._batch_fraction(learner))
+    schedule_steps = learner.config.schedule_steps  # the share of D in a batch, as the run draws it
+    sampler = MixedSampler(offline, online, lambda step: trained.method.offline_fraction(step / schedule_steps))
 
     def update(state, i: int):
         batch = sampler.sample(np.random.default_rng(i), config.batch_size, config.n_step, config.discount,
                                reward_key=config.method_row().reward_key, step=i)
-        batch = {**batch, "obs": trained._student_obs(batch["obs"]), "next_obs": trained._student_obs(batch["next_obs"])}
+        batch = {**batch, **{k: student_view(batch[k], trained.keys, trained.normalizer,
+                                             trained.config.student_previous_action) for k in ("obs", "next_obs")}}
         return learner.update(state, batch, jax.random.PRNGKey(i))[0]
 
     state = jax.block_until_ready(update(state, 0))  # compiles

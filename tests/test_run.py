@@ -245,7 +245,7 @@ def test_a_users_teacher_keeps_its_data_in_the_run_directory(tmp_path):
     assert EpisodeStore(tmp_path / "run" / "offline").spec["teacher_version"] == "custom"
     teacher = ScriptedTeacher("mastery")
     run, _, _ = load_trained(tmp_path / "run", teacher)  # loaded again with that teacher: the same data
-    assert run.teacher is teacher and run._dataset_dir() == tmp_path / "run" / "offline"
+    assert run.teacher is teacher and run.teacher_data_dir() == tmp_path / "run" / "offline"
 
 
 def test_another_config_in_the_same_directory_is_refused(tmp_path):

@@ -36,6 +36,7 @@ from robotime.distributions import ActionDistribution, gripper_probs, mode
 from robotime.run.actors import rollout
 from robotime.run.evaluate import episode_outcome, eval_seed
 from robotime.run.loop import load_trained
+from robotime.run.student import student_view
 
 WAIT_STEPS = 20
 
@@ -58,8 +59,12 @@ def measure(run_dir: Path, episodes: int, etas: list[float]) -> dict:
                              for g in (0.0, 1.0)], 1)
         return p, expected_q(learner.critic.apply(state.critic_params, obs, actions), learner.atoms)
 
+    def view(obs: dict) -> dict:
+        """What the student's networks see of batched ``obs``."""
+        return student_view(obs, run.keys, run.normalizer, run.config.student_previous_action)
+
     def student(obs: dict) -> tuple:
-        return jax.device_get(scores(run._student_obs({k: v[None] for k, v in obs.items()})))
+        return jax.device_get(scores(view({k: v[None] for k, v in obs.items()})))
 
     def act(obs: dict) -> tuple[np.ndarray, ActionDistribution]:
         params, _ = student(obs)
@@ -68,7 +73,7 @@ def measure(run_dir: Path, episodes: int, etas: list[float]) -> dict:
     ends, keep_dq = [], []
     for e in range(episodes):
         ep = rollout(run.eval_env, act, run.teacher, eval_seed(run.config.seed, e))
-        _, q = jax.device_get(scores(run._student_obs({k: v[:-1] for k, v in ep["obs"].items()})))
+        _, q = jax.device_get(scores(view({k: v[:-1] for k, v in ep["obs"].items()})))
         command = ep["actions"][:, ep["behaviour"]["mean"].shape[-1]].astype(int)  # after the arm's entries
         dq = q[np.arange(len(command)), 1 - command] - q[np.arange(len(command)), command]
         p_change = np.abs(command - gripper_probs(ep["behaviour"])[:, 1])

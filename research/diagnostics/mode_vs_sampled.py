@@ -29,6 +29,7 @@ from robotime.agents.networks import sample_actions
 from robotime.distributions import ARM_DIMS, mode
 from robotime.run.evaluate import evaluate
 from robotime.run.loop import CHECKPOINT, load_trained
+from robotime.run.student import student_view
 from robotime.spaces import batch_obs
 
 VARIANTS = {  # name: (sample the arm, sample the gripper)
@@ -62,7 +63,8 @@ def evaluate_run(run_dir: Path, episodes: int) -> dict:
         keys = iter(jax.random.split(jax.random.PRNGKey(config.seed), 200 * episodes))
 
         def policy(obs: dict, arm_sampled: bool = arm_sampled, grip_sampled: bool = grip_sampled) -> np.ndarray:
-            dist = apply(state.actor_params, run._student_obs(batch_obs(obs)))
+            dist = apply(state.actor_params, student_view(batch_obs(obs), run.keys, run.normalizer,
+                                                         config.student_previous_action))
             sampled = np.asarray(sample_actions(dist, next(keys), 1)[0, 0])
             modal = np.asarray(mode(dist)[0])
             arm = sampled[:ARM_DIMS] if arm_sampled else modal[:ARM_DIMS]

@@ -46,6 +46,7 @@ import numpy as np
 from robotime.distributions import ActionDistribution
 from robotime.run.actors import rollout
 from robotime.run.evaluate import eval_seed, evaluate
+from robotime.tasks.ministack.env import yaw_of
 from robotime.tasks.registry import make_env
 from robotime.teachers import scripted
 from robotime.spaces import batch_obs
@@ -69,7 +70,7 @@ def centre_direction(obs: dict[str, np.ndarray], half_extents: np.ndarray) -> np
     poses = obs["objects"][:21].reshape(3, 7)
     offset = poses[RED, :2] - poses[BLUE, :2]
     if half_extents[0] != half_extents[1]:
-        yaw = scripted._yaw_of(poses[BLUE, 3:7]) + (0.0 if half_extents[0] < half_extents[1] else np.pi / 2)
+        yaw = float(yaw_of(poses[BLUE, 3:7])) + (0.0 if half_extents[0] < half_extents[1] else np.pi / 2)
         axis = np.array([np.cos(yaw), np.sin(yaw)])
         return -np.sign(offset @ axis) * axis
     return -offset / max(float(np.linalg.norm(offset)), 1e-9)
@@ -133,24 +134,29 @@ def critic_credit(run_dir: Path, teacher: scripted.ScriptedTeacher, episodes: in
 
     from robotime.agents.networks import expected_q
     from robotime.run.loop import load_trained
+    from robotime.run.student import student_view
 
     run, learner, state = load_trained(run_dir)
     q_of = jax.jit(lambda obs, actions: expected_q(learner.critic.apply(state.critic_params, obs, actions),
                                                    learner.atoms))
+
+    def view(obs: dict) -> dict:
+        """What the student's networks see of batched ``obs``."""
+        return student_view(obs, run.keys, run.normalizer, run.config.student_previous_action)
 
     def q_shifted(obs: dict, action: np.ndarray) -> np.ndarray:
         """Q of the action and of the action shifted by each delta toward blue's centre line."""
         direction = centre_direction(obs, obs["object_sizes"].reshape(3, 3)[BLUE])
         actions = np.repeat(action[None], 1 + len(DELTAS), 0)
         actions[1:, :2] = np.clip(actions[1:, :2] + np.array(DELTAS)[:, None] * direction, -1.0, 1.0)
-        return np.asarray(q_of(run._student_obs(batch_obs(obs)), jnp.asarray(actions[None])))[0]
+        return np.asarray(q_of(view(batch_obs(obs)), jnp.asarray(actions[None])))[0]
 
     def q_moved(obs: dict, action: np.ndarray) -> np.ndarray:
         """Q of the action at the state and at the state moved as far as each delta would move it."""
         states = [obs] + [moved_toward_centre(obs, d * scripted.STEP_SCALE[0]) for d in DELTAS]
         batch = {k: np.stack([o[k] for o in states]) for k in obs}
         actions = np.repeat(action[None, None], len(states), 0)
-        return np.asarray(q_of(run._student_obs(batch), jnp.asarray(actions)))[:, 0]
+        return np.asarray(q_of(view(batch), jnp.asarray(actions)))[:, 0]
 
     near_steps, last_steps, last_states, last_q = [], [], [], {True: [], False: []}
     for ep in range(episodes):

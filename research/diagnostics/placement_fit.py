@@ -47,9 +47,10 @@ from placement_credit import centre_line_offset, moved_toward_centre, teacher_ep
 from robotime.agents.networks import NetworkConfig, ObservationEncoder, make_obs_spec
 from robotime.data.normalization import ObsNormalizer
 from robotime.run.evaluate import eval_seed
-from robotime.run.loop import student_keys
+from robotime.run.student import student_keys
+from robotime.tasks.ministack.env import yaw_of
 from robotime.tasks.registry import make_env
-from robotime.teachers.scripted import STEP_SCALE, ScriptedTeacher, _yaw_of
+from robotime.teachers.scripted import STEP_SCALE, ScriptedTeacher
 
 RESULTS = Path(__file__).parents[1] / "results"
 BLUE_FRAME_KEY = "red_in_blue_frame"
@@ -101,7 +102,7 @@ def scores(logits: np.ndarray, labels: np.ndarray) -> dict:
 def red_in_blue_frame(obs: dict[str, np.ndarray]) -> np.ndarray:
     """Red's x-y position relative to blue, in blue's own frame (m)."""
     poses = obs["objects"][:21].reshape(3, 7)
-    yaw = _yaw_of(poses[2, 3:7])
+    yaw = float(yaw_of(poses[2, 3:7]))
     x, y = poses[0, :2] - poses[2, :2]
     return np.array([np.cos(yaw) * x + np.sin(yaw) * y, -np.sin(yaw) * x + np.cos(yaw) * y], np.float32)
 

@@ -67,6 +67,7 @@ from robotime.distributions import ARM_DIMS, ActionDistribution, gripper_probs, 
 from robotime.run.actors import rollout
 from robotime.run.evaluate import eval_seed
 from robotime.run.loop import load_trained
+from robotime.run.student import student_view
 from robotime.spaces import batch_obs
 from robotime.teachers.base import Teacher
 
@@ -157,9 +158,13 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
                                                    learner.atoms)) if learner.method.needs_critic else None
     env, teacher = run.eval_env, run.teacher
 
+    def view(obs: dict) -> dict[str, np.ndarray]:
+        """What the student's networks see of batched ``obs``."""
+        return student_view(obs, run.keys, run.normalizer, config.student_previous_action)
+
     def students(obs: dict) -> dict[str, np.ndarray]:
         """The trained student's distribution at a batch of observations."""
-        return jax.device_get(apply(state.actor_params, run._student_obs(obs)))
+        return jax.device_get(apply(state.actor_params, view(obs)))
 
     def student(obs: dict) -> dict[str, np.ndarray]:
         return students(batch_obs(obs))
@@ -193,7 +198,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
             still_heights.append(float(rel[2]))
             still_yaw_errors.append(float(teacher.grasp_yaw_error(batch_obs(obs))[0]))
             if q_of is not None:
-                q = q_of(run._student_obs(batch_obs(obs)), np.stack([teacher_action, student_action])[None])
+                q = q_of(view(batch_obs(obs)), np.stack([teacher_action, student_action])[None])
                 still_q.append(float(q[0, 1]))
                 still_q_gains.append(float(q[0, 0] - q[0, 1]))
         if is_still:
@@ -206,7 +211,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
                 close_probs.append(float(gripper_probs(final)[0, 1]))
 
     stores = {"student": EpisodeStore(run.out / "online")}
-    offline_dir = run._dataset_dir()
+    offline_dir = run.teacher_data_dir()
     if config.n_offline and offline_dir.exists():
         stores["teacher"] = EpisodeStore(offline_dir)
     labels, descent = {}, {}

@@ -158,7 +158,10 @@ class Run:
         else:
             _write_json(path, self.config.to_dict())
 
-    def _dataset_dir(self) -> Path:
+    def teacher_data_dir(self) -> Path:
+        """Where this run's teacher episodes (data D) are stored: under its own directory
+        (``offline/``) for an environment or teacher of the user's, else in the shared cache
+        (``dataset_dir``)."""
         if self.custom_env or self.custom_teacher:
             return self.out / "offline"
         return dataset_dir(self.config)
@@ -256,7 +259,7 @@ class Run:
         c = self.config
         if not c.n_offline:
             return []
-        store = collect_into_store(EpisodeStore(self._dataset_dir(), spec), self.env, self.teacher,
+        store = collect_into_store(EpisodeStore(self.teacher_data_dir(), spec), self.env, self.teacher,
                                    c.n_offline, c.seed, self.show_progress)
         # The first n_offline slots: a store shared by concurrent runs may hold one more.
         return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]

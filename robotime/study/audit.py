@@ -53,8 +53,8 @@ def restore(env: Any, seed: int, actions: np.ndarray, stored_obs: dict[str, np.n
 
 def _stores(run: Any) -> list[EpisodeStore]:
     stores = [EpisodeStore(run.out / "online")] if (run.out / "online").exists() else []
-    if run.config.n_offline and run._dataset_dir().exists():
-        stores.append(EpisodeStore(run._dataset_dir()))
+    if run.config.n_offline and run.teacher_data_dir().exists():
+        stores.append(EpisodeStore(run.teacher_data_dir()))
     return [s for s in stores if len(s)]
 
 

@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robotime.distributions import ActionDistribution
-from robotime.tasks.ministack.env import MAX_VELOCITY
+from robotime.tasks.ministack.env import MAX_VELOCITY, yaw_of
 from robotime.tasks.ministack.scene import CONTROL_TIMESTEP, FINGER_MAX
 
 GRIPPER_LOGIT = 6.0
@@ -108,11 +108,6 @@ def _object_poses(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """A batch's object poses ``(B, 3, 7)`` and half sizes ``(B, 3, 3)`` (red, blue, green)."""
     poses = np.atleast_2d(obs["objects"])[:, :21].reshape(-1, 3, 7)
     return poses, np.atleast_2d(obs["object_sizes"]).reshape(-1, 3, 3)
-
-
-def _yaw_of(quat: np.ndarray) -> float:
-    w, x, y, z = quat
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
 DONE_HEIGHT = 0.23  # far above any approach, so a student cannot mistake waiting for approaching
@@ -221,7 +216,7 @@ class ScriptedTeacher:
     def _grasp_yaw(self, red: np.ndarray, red_half: np.ndarray, green: np.ndarray) -> float:
         """Gripper yaw that closes the fingers across red's narrower horizontal side."""
         k = self.knobs
-        red_yaw = _yaw_of(red[3:7])
+        red_yaw = float(yaw_of(red[3:7]))
         across_x = red_half[0] < red_half[1]  # narrow along the object's x axis
         ideal = red_yaw + (np.pi / 2 if across_x else 0.0)
         return _wrap_half_pi(ideal + k.yaw_bias + k.yaw_error * _field(green, 1.7)[0])

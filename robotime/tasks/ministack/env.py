@@ -50,8 +50,9 @@ OBJECT_DIMS = 36
 ObsMode = Literal["state", "vision", "both"]
 
 
-def _yaw_of(quats: np.ndarray) -> np.ndarray:
-    """Rotation about z of unit quaternions wxyz ``(..., 4)``."""
+def yaw_of(quats: np.ndarray) -> np.ndarray:
+    """Rotation about z of unit quaternions wxyz ``(..., 4)``: the yaw of objects lying on a face,
+    as the observations give their poses (a single quaternion gives a 0-d array)."""
     w, x, y, z = np.moveaxis(quats, -1, 0)
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
@@ -234,7 +235,7 @@ class MiniStackEnv(gym.Env):
         if self.obs_mode != "vision":
             poses = self.object_poses()
             offsets = poses[:, :3] - d.qpos[None, :3]
-            relative_yaw = 2 * (_yaw_of(poses[:, 3:]) - d.qpos[3])
+            relative_yaw = 2 * (yaw_of(poses[:, 3:]) - d.qpos[3])
             turn = np.stack([np.sin(relative_yaw), np.cos(relative_yaw)], axis=-1)
             obs["objects"] = np.concatenate([poses.reshape(-1), offsets.reshape(-1), turn.reshape(-1)]
                                             ).astype(np.float32)
