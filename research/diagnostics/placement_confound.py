@@ -37,15 +37,16 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--budget", type=int, default=300)
     parser.add_argument("--turn", type=float, default=np.pi, help="amplitude (rad) of the error direction's turn")
+    parser.add_argument("--episodes", type=int, default=30, help="teacher episodes the critic is probed on")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     knobs = dataclasses.replace(scripted.TEACHERS["generalization"], placement_turn=args.turn)
     teacher = scripted.ScriptedTeacher("generalization", knobs)
     result = train_variant(teacher, args.method, args.seed, args.budget, args.out)
-    critic = critic_credit(args.out, teacher, 30, 0.035)
+    critic = critic_credit(args.out, teacher, args.episodes, 0.035)
     print_critic(critic)
     summary = {"turn": args.turn, "method": args.method, "seed": args.seed, "budget": args.budget,
-               "final_success": result["final_success"], "final_sampled_success": result["final_sampled_success"],
+               "probe_episodes": args.episodes, "final_success": result["final_success"], "final_sampled_success": result["final_sampled_success"],
                "teacher_success": result["teacher_success"], "critic": critic}
     (args.out / "placement_confound.json").write_text(json.dumps(summary, indent=2))
     print(f"wrote {args.out / 'placement_confound.json'}")

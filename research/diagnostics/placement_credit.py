@@ -26,7 +26,7 @@ Three measurements, each on the evaluation seeds of ``--seed`` (100 episodes by 
    mean Q at the last step of the episodes that succeed and of those that fail gives the
    scale.
 
-Prints the numbers and writes ``research/results/placement_credit/<name>.json``.
+Prints the numbers and writes ``research/results/placement_credit/<name>.json`` (or ``--out``).
 
     python research/diagnostics/placement_credit.py --triplet 2 --run research/results/rcrr_budget/r-crr/budget=1000/s0
 """
@@ -173,6 +173,8 @@ def critic_credit(run_dir: Path, teacher: scripted.ScriptedTeacher, episodes: in
 
     def summary(diffs: list[np.ndarray]) -> dict:
         d = np.array(diffs)
+        if not len(d):
+            return {"states": 0}
         return {"states": len(d), **{f"delta {x}": {"mean": float(d[:, i].mean()), "median": float(np.median(d[:, i])),
                                                     "share_positive": float(np.mean(d[:, i] > 0))}
                                      for i, x in enumerate(DELTAS)}}
@@ -240,9 +242,9 @@ def print_critic(critic: dict) -> None:
                 print(f"critic {where:22s} + {key[6:]}: Q difference mean {row['mean']:7.3f}, median "
                       f"{row['median']:7.3f}, positive at {100 * row['share_positive']:3.0f} % of "
                       f"{critic[where]['states']} states (eta {critic['eta']})", flush=True)
-    q = critic["last step Q"]
-    print(f"critic Q at the last step before the release: {q['of episodes that succeed']:.1f} in the episodes that "
-          f"succeed, {q['of episodes that fail']:.1f} in those that fail", flush=True)
+    q = {k: "-" if v is None else f"{v:.1f}" for k, v in critic["last step Q"].items()}
+    print(f"critic Q at the last step before the release: {q['of episodes that succeed']} in the episodes that "
+          f"succeed, {q['of episodes that fail']} in those that fail", flush=True)
 
 
 def main() -> None:
@@ -254,6 +256,7 @@ def main() -> None:
     parser.add_argument("--near", type=float, default=0.035, help="x-y distance (m) of red from blue counted as near")
     parser.add_argument("--run", type=Path, help="a finished run whose critic to probe")
     parser.add_argument("--name", help="results file name (default: teacher-triplet[-run])")
+    parser.add_argument("--out", type=Path, help="results file (default research/results/placement_credit/<name>.json)")
     args = parser.parse_args()
     env = make_env("ministack", args.triplet)
     result: dict = {"triplet": args.triplet, "teacher": args.teacher, "episodes": args.episodes,
@@ -269,9 +272,10 @@ def main() -> None:
         result["critic"] = critic_credit(args.run, teacher, min(args.episodes, 30), args.near)
         print_critic(result["critic"])
         name = args.name or f"{name}-{args.run.parent.name}-{args.run.name}"
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=2))
-    print(f"wrote {RESULTS / f'{name}.json'}")
+    path = args.out or RESULTS / f"{name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2))
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

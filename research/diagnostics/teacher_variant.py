@@ -71,13 +71,14 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--budget", type=int, default=300)
     parser.add_argument("--triplet", default="2")
+    parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes the diagnosis rolls out")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     base = scripted.TEACHERS[args.teacher]
     knobs = dict(parse_knob(k, base) for k in args.knob)
     teacher = scripted.ScriptedTeacher(args.teacher, dataclasses.replace(base, **knobs))
     result = train_variant(teacher, args.method, args.seed, args.budget, args.out, args.triplet)
-    ends = diagnose(args.out, teacher)
+    ends = diagnose(args.out, teacher, args.episodes)
     report(ends)
     summary = {"teacher": args.teacher, "knobs": knobs, "triplet": args.triplet, "method": args.method,
                "seed": args.seed, "budget": args.budget, **{k: result[k] for k in SUMMARY_KEYS}, "diagnosis": ends}
