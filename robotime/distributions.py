@@ -8,7 +8,8 @@ y, z and its rotation about z, then the gripper.
 The distribution is a diagonal Gaussian over the continuous dimensions times, with a gripper,
 a categorical over its two classes. Its parameters are plain arrays (``mean``, ``std``,
 ``gripper_logits``; without a gripper ``gripper_logits`` has no entries) so that they can be
-stored with every step (DESIGN.md: relabel at insertion) and evaluated again later by the
+stored with every step (the behaviour's and the teacher's, the teacher's computed when the
+step is stored, so that the learner never calls the teacher) and evaluated again later by the
 learner with jax.numpy: the functions below take the array module ``xp`` (numpy or
 jax.numpy) as an argument, and read the layout from the parameters' shapes.
 """

@@ -1,6 +1,7 @@
 """Actors: run one episode with a policy and return it in the episode-store format,
 with the behaviour distribution and the teacher's distribution stored for every step
-(the teacher is relabelled at insertion, DESIGN.md)."""
+(the teacher's distribution is computed as each step is taken, so that the learner never
+calls the teacher)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The budgeted training run: plan, collect, train, evaluate, record (DESIGN.md).
+"""The budgeted training run: plan, collect, train, evaluate, record.
 
 ``train(config, out)`` runs one method on one task under a budget of episodes and
 leaves in ``out``:

@@ -28,8 +28,8 @@ from robotime.teachers.scripted import ScriptedTeacher
 TEACHER_NAMES = ("mastery", "generalization", "generalist")
 GENERALIST_FILE = Path(__file__).with_name("ministack_generalist.policy")
 # RGB-stacking's generalization teacher: one released specialist applied to every
-# triplet (as the paper's teacher is one policy for all). Triplet 5's stacks 87 % of its
-# own episodes and far fewer of triplets 1-3 (benchmarks/rgb_teacher_fidelity.py).
+# triplet (as the paper's teacher is one policy for all); triplet 5's is strong on its own
+# triplet and weak on triplets 1-3 (benchmarks/rgb_teacher_fidelity.py measures it).
 RGB_GENERALIZATION_SPECIALIST = "5"
 
 

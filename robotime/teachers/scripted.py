@@ -9,12 +9,11 @@ student that imitates it meets no boundaries where opposite labels cancel to a
 standstill. A missed grasp or a dropped object sends it back to the approach, so it
 can be queried at any state a student visits.
 
-Version 2 (``VERSION``) widened the yaw ramp of the approach: version 1 rose to
-re-align as soon as its grasp yaw was 0.08-0.16 rad off, so over red it commanded
-"descend" and "rise" at states a student cannot tell apart (it must infer the grasp
-yaw from the objects' poses), and students stood still there
-(``research/diagnostics/standstill.py``). Now it rises only when the yaw is 0.15-0.6 rad off and
-descends while it turns the last part of the way.
+Over red, the approach rises to re-align its grasp yaw only when the yaw is 0.15-0.6 rad
+off, and descends while it turns the last part of the way: a narrower ramp commands
+"descend" and "rise" at states a student cannot tell apart (it must infer the grasp yaw
+from the objects' poses), and a student imitating it stands still there
+(``research/diagnostics/standstill.py``).
 
 Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can fix:
   yaw_bias         a constant error (rad) of the grasp yaw (hurts elongated objects)
