@@ -40,3 +40,14 @@ def test_every_local_link_resolves():
             elif anchor and anchor not in anchors(linked):
                 broken.append(f"{doc.name}: {target} (no such heading)")
     assert not broken, "broken links:\n" + "\n".join(broken)
+
+
+def test_the_readmes_layout_names_every_module_and_script():
+    readme = (ROOT / "README.md").read_text()
+    layout = readme.split("## Layout", 1)[1].split("```")[1]
+    names = set(re.findall(r"[\w-]+(?:\.\w+)?", layout)) | set(re.findall(r"\w+", layout))
+    modules = {p.stem for p in (ROOT / "robotime").rglob("*.py") if p.stem != "__init__"}
+    scripts = {p.name for p in (ROOT / "benchmarks").glob("*.py")} | {p.name for p in (ROOT / "docs").glob("*.md")}
+    folders = {"robotime/", "benchmarks/", "research/", "docs/", "examples/", "scripts/", "tests/"}
+    missing = sorted((modules | scripts) - names) + sorted(f for f in folders if f not in layout)
+    assert not missing, f"the README's layout lacks {missing}"
