@@ -1,4 +1,4 @@
-"""The README's and docs/'s links point at files and headings that exist."""
+"""The links of the README, docs/ and the research log point at files and headings that exist."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from functools import cache
 from pathlib import Path
 
 ROOT = Path(__file__).parents[1]
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "research").glob("*.md"))]
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 
 
@@ -40,3 +40,14 @@ def test_every_local_link_resolves():
             elif anchor and anchor not in anchors(linked):
                 broken.append(f"{doc.name}: {target} (no such heading)")
     assert not broken, "broken links:\n" + "\n".join(broken)
+
+
+def test_the_readmes_layout_names_every_module_and_script():
+    readme = (ROOT / "README.md").read_text()
+    layout = readme.split("## Layout", 1)[1].split("```")[1]
+    names = set(re.findall(r"[\w-]+(?:\.\w+)?", layout)) | set(re.findall(r"\w+", layout))
+    modules = {p.stem for p in (ROOT / "robotime").rglob("*.py") if p.stem != "__init__"}
+    scripts = {p.name for p in (ROOT / "benchmarks").glob("*.py")} | {p.name for p in (ROOT / "docs").glob("*.md")}
+    folders = {"robotime/", "benchmarks/", "research/", "docs/", "examples/", "scripts/", "tests/"}
+    missing = sorted((modules | scripts) - names) + sorted(f for f in folders if f not in layout)
+    assert not missing, f"the README's layout lacks {missing}"

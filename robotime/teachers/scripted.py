@@ -9,12 +9,11 @@ student that imitates it meets no boundaries where opposite labels cancel to a
 standstill. A missed grasp or a dropped object sends it back to the approach, so it
 can be queried at any state a student visits.
 
-Version 2 (``VERSION``) widened the yaw ramp of the approach: version 1 rose to
-re-align as soon as its grasp yaw was 0.08-0.16 rad off, so over red it commanded
-"descend" and "rise" at states a student cannot tell apart (it must infer the grasp
-yaw from the objects' poses), and students stood still there
-(``benchmarks/diagnostics/standstill.py``). Now it rises only when the yaw is 0.15-0.6 rad off and
-descends while it turns the last part of the way.
+Over red, the approach rises to re-align its grasp yaw only when the yaw is 0.15-0.6 rad
+off, and descends while it turns the last part of the way: a narrower ramp commands
+"descend" and "rise" at states a student cannot tell apart (it must infer the grasp yaw
+from the objects' poses), and a student imitating it stands still there
+(``research/diagnostics/standstill.py``).
 
 Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can fix:
   yaw_bias         a constant error (rad) of the grasp yaw (hurts elongated objects)
@@ -27,7 +26,7 @@ Its imperfections are knobs (``TeacherKnobs``), all of the kind that reward can 
   slowness         state-dependent slow-down of all motion (0: none; 0.5: up to half speed),
                    which can run the episode out of time
 Two knobs change how it behaves, for studies of what students can imitate
-(``benchmarks/diagnostics/teacher_variant.py``):
+(``research/diagnostics/teacher_variant.py``):
   yaw_hold         over red, a grasp yaw still to turn stops the descent where the pinch
                    is instead of sending it up to the hover height (False, the named
                    teachers: it rises, and students, which must infer the yaw error from
@@ -51,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robotime.distributions import ActionDistribution
-from robotime.tasks.ministack.env import MAX_VELOCITY
+from robotime.tasks.ministack.env import MAX_VELOCITY, yaw_of
 from robotime.tasks.ministack.scene import CONTROL_TIMESTEP, FINGER_MAX
 
 GRIPPER_LOGIT = 6.0
@@ -108,11 +107,6 @@ def _object_poses(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """A batch's object poses ``(B, 3, 7)`` and half sizes ``(B, 3, 3)`` (red, blue, green)."""
     poses = np.atleast_2d(obs["objects"])[:, :21].reshape(-1, 3, 7)
     return poses, np.atleast_2d(obs["object_sizes"]).reshape(-1, 3, 3)
-
-
-def _yaw_of(quat: np.ndarray) -> float:
-    w, x, y, z = quat
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
 DONE_HEIGHT = 0.23  # far above any approach, so a student cannot mistake waiting for approaching
@@ -221,7 +215,7 @@ class ScriptedTeacher:
     def _grasp_yaw(self, red: np.ndarray, red_half: np.ndarray, green: np.ndarray) -> float:
         """Gripper yaw that closes the fingers across red's narrower horizontal side."""
         k = self.knobs
-        red_yaw = _yaw_of(red[3:7])
+        red_yaw = float(yaw_of(red[3:7]))
         across_x = red_half[0] < red_half[1]  # narrow along the object's x axis
         ideal = red_yaw + (np.pi / 2 if across_x else 0.0)
         return _wrap_half_pi(ideal + k.yaw_bias + k.yaw_error * _field(green, 1.7)[0])
