@@ -164,6 +164,13 @@ def test_teacher_variant_table(diagnostics, tmp_path):
     assert set(table["per_triplet"]) == {"1", "2", "3", "4", "5"} and table["changed"] == ["grip_lead"]
 
 
+def test_critic_choice(diagnostics, variant_run, capsys):
+    run_main(diagnostics("critic_choice"), [variant_run, "--episodes", 1, "--samples", 2])
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for name in ("choice", "choice+samples"):
+        assert 0.0 <= row[name] <= row[name + "_any_step"] <= 1.0 and 0.0 <= row[name + "_teacher_taken"] <= 1.0
+
+
 def test_every_diagnostic_has_a_smoke_test():
     tested = {name.split('"')[0] for name in Path(__file__).read_text().split('diagnostics("')[1:]}
     assert {p.stem for p in DIAGNOSTICS.glob("*.py")} <= tested
