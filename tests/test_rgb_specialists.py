@@ -1,7 +1,9 @@
 """The released RGB-stacking specialists, read without TensorFlow.
 
 The key check evaluates each SavedModel's own graph node by node (tests/tf_graph.py)
-and compares it with robotime's numpy forward pass.
+and compares it with robotime's numpy forward pass. The tests that read the released
+files skip where they are absent (``needs_released_files``); the messages for missing
+files and a SavedModel of another architecture are checked in every clone.
 """
 
 from pathlib import Path
@@ -20,7 +22,7 @@ from tf_graph import GraphInterpreter
 
 BESIDE_PROJECT = Path(__file__).resolve().parents[1].parent / "shared" / "teachers" / "rgb_stacking_mpo_state"
 SHARED = resolve_directory()  # $ROBOTIME_RGB_TEACHERS, else the folder beside the project
-pytestmark = pytest.mark.skipif(
+needs_released_files = pytest.mark.skipif(
     not (SHARED / "rgb_test_triplet1" / "saved_model.pb").is_file(),
     reason=f"the released RGB-stacking specialists are not in {SHARED} (see robotime/teachers/rgb_stacking_specialists.py)",
 )
@@ -62,6 +64,7 @@ def teachers() -> dict[str, SpecialistTeacher]:
     return {t: SpecialistTeacher(t, directory=SHARED) for t in TRIPLETS}
 
 
+@needs_released_files
 @pytest.mark.parametrize("triplet", TRIPLETS)
 def test_forward_pass_matches_the_graphs_own_operations(triplet, teachers):
     functions = read_functions(SHARED / f"rgb_test_triplet{triplet}" / "saved_model.pb")
@@ -103,6 +106,7 @@ def test_forward_pass_matches_the_graphs_own_operations(triplet, teachers):
         assert np.all(np.isfinite(out["critic"]))
 
 
+@needs_released_files
 def test_graph_facts(teachers):
     w = teachers["1"].weights
     released = [k.released_name for k in w.inputs]
@@ -121,6 +125,7 @@ def _env_obs(teacher: SpecialistTeacher, batch: int, seed: int = 0) -> dict[str,
     return obs
 
 
+@needs_released_files
 def test_teacher_returns_a_valid_batched_distribution(teachers):
     teacher = teachers["3"]
     obs = _env_obs(teacher, 32)
@@ -137,6 +142,7 @@ def test_teacher_returns_a_valid_batched_distribution(teachers):
     np.testing.assert_array_equal(stacked.mean, dist.mean)
 
 
+@needs_released_files
 def test_registry_makes_the_specialist_and_keeps_ministack(monkeypatch):
     monkeypatch.setenv(ENV_VAR, str(SHARED))
     teacher = make_teacher("rgb-stacking", "mastery", "2")
@@ -148,6 +154,7 @@ def test_registry_makes_the_specialist_and_keeps_ministack(monkeypatch):
     assert make_teacher("ministack", "mastery", "1").name == "mastery"
 
 
+@needs_released_files
 def test_directory_resolution(monkeypatch, tmp_path):
     monkeypatch.delenv(ENV_VAR, raising=False)
     assert resolve_directory() == BESIDE_PROJECT
@@ -166,15 +173,18 @@ def test_missing_files_say_where_the_specialists_come_from(tmp_path):
     with pytest.raises(FileNotFoundError, match="saved_model.pb"):
         load_specialist(tmp_path)
     with pytest.raises(ValueError, match=r"triplet '6'.*'1', '2', '3', '4', '5'"):
-        SpecialistTeacher("6", directory=SHARED)
+        SpecialistTeacher("6", directory=tmp_path)
 
 
-@pytest.mark.parametrize("content", [b"not a protocol buffer \xff\xff\xff\xff", "truncated"])
+@pytest.mark.parametrize("content", [b"not a protocol buffer \xff\xff\xff\xff",
+                                     pytest.param("truncated", marks=needs_released_files)])  # half the real one
 def test_corrupt_saved_model(tmp_path, content):
     folder = tmp_path / "rgb_test_triplet1"
     folder.mkdir()
-    real = (SHARED / "rgb_test_triplet1" / "saved_model.pb").read_bytes()
-    (folder / "saved_model.pb").write_bytes(real[: len(real) // 2] if content == "truncated" else content)
+    if content == "truncated":
+        real = (SHARED / "rgb_test_triplet1" / "saved_model.pb").read_bytes()
+        content = real[: len(real) // 2]
+    (folder / "saved_model.pb").write_bytes(content)
     with pytest.raises(SavedModelError, match="not a readable TensorFlow SavedModel"):
         SpecialistTeacher("1", directory=tmp_path)
 
@@ -185,6 +195,7 @@ def test_other_saved_model_is_an_unexpected_architecture(tmp_path):
         load_specialist(tmp_path)
 
 
+@needs_released_files
 def test_observation_errors(teachers):
     teacher = teachers["1"]
     obs = _env_obs(teacher, 4)
