@@ -14,9 +14,12 @@ minus that of the candidate with the highest Q).
 
 States are restored exactly by replaying the stored episode: reset the environment
 with the episode's seed (in its store metadata) and step its stored actions; the
-simulator is deterministic, so the observation reached is the stored one, which
-``restore`` checks. The MC return ends with the episode (the critic bootstraps through
-the time limit), so the audit compares ranks and differences, not levels.
+simulator is deterministic, so the observation reached is the stored one. ``restore``
+checks that it is, bit for bit, each time: before the critic scores the candidates and
+again at the start of every rollout, so each Monte-Carlo return starts where the episode
+was; an environment that does not replay its episodes (``StateNotRestored``) stops the
+audit. The MC return ends with the episode (the critic bootstraps through the time
+limit), so the audit compares ranks and differences, not levels.
 """
 
 from __future__ import annotations
@@ -36,18 +39,25 @@ from robotime.progress import progress_bar
 from robotime.spaces import batch_obs
 
 
+class StateNotRestored(ValueError):
+    """Replaying a stored episode did not reach its stored observation, so an audit from
+    there would score and roll out from a state the episode never visited."""
+
+
 def restore(env: Any, seed: int, actions: np.ndarray, stored_obs: dict[str, np.ndarray] | None = None) -> dict:
     """Reset ``env`` with an episode's ``seed`` and replay its ``actions``; the observation
-    reached. With ``stored_obs`` (the episode's observation there), check they agree."""
+    reached. With ``stored_obs`` (the episode's observation there), check that every key of
+    it is reached bit for bit, else raise ``StateNotRestored``."""
     obs, _ = env.reset(seed=seed)
     for action in actions:
         obs, *_ = env.step(action)
     if stored_obs is not None:
-        differ = [k for k in stored_obs if not np.array_equal(obs[k], stored_obs[k])]
+        differ = [k for k in stored_obs if k not in obs or not np.array_equal(obs[k], stored_obs[k])]
         if differ:
-            raise RuntimeError(f"replaying the stored actions from seed {seed} did not reach the stored state "
-                               f"(keys {differ} differ): the environment is not deterministic, or the episode "
-                               "was collected with another version of it")
+            raise StateNotRestored(
+                f"replaying the {len(actions)} stored actions from seed {seed} did not reach the stored state "
+                f"(keys {differ} differ): the environment is not deterministic, or the episode was collected "
+                "with another version of it; audit a run whose episodes this robotime and MuJoCo collected")
     return obs
 
 
@@ -95,8 +105,8 @@ def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollou
                 actions = sample_prior(learner.method, step, current, prior_key, candidates, target=target)
             q = np.asarray(expected_q(learner.critic.apply(state.critic_params, student_obs, actions), learner.atoms))[0]
             actions = np.asarray(actions)[0]
-            mc = np.array([[_rollout_return(run, learner, state, int(meta["seed"]), ep["actions"][:t], a, gamma,
-                                            mode, jax.random.fold_in(roll_key, k * rollouts + m))
+            mc = np.array([[_rollout_return(run, learner, state, int(meta["seed"]), ep["actions"][:t], obs_t, a,
+                                            gamma, mode, jax.random.fold_in(roll_key, k * rollouts + m))
                             for m in range(1 if mode else rollouts)]  # a mode student repeats itself
                            for k, a in enumerate(actions)]).mean(axis=1)
             rho = spearmanr(q, mc).statistic if np.ptp(mc) > 0 and np.ptp(q) > 0 else float("nan")
@@ -109,11 +119,13 @@ def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollou
             "summary": summarise(records), "per_state": records}
 
 
-def _rollout_return(run: Any, learner: Any, state: Any, seed: int, history: np.ndarray, first: np.ndarray,
-                    gamma: float, mode: bool, key: jax.Array) -> float:
-    """Discounted sparse return of ``first`` then the student, from the restored state."""
+def _rollout_return(run: Any, learner: Any, state: Any, seed: int, history: np.ndarray,
+                    stored_obs: dict[str, np.ndarray], first: np.ndarray, gamma: float, mode: bool,
+                    key: jax.Array) -> float:
+    """Discounted sparse return of ``first`` then the student, from the state that replaying
+    ``history`` from ``seed`` restores, checked to be the episode's ``stored_obs`` there."""
     env = run.env
-    restore(env, seed, history)
+    restore(env, seed, history, stored_obs)
     action, ret, discount = first, 0.0, 1.0
     for step in range(env.unwrapped.episode_steps + 1):
         obs, reward, terminated, truncated, _ = env.step(action)
