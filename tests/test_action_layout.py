@@ -26,18 +26,20 @@ def _short_run(tmp_path: Path, method: str) -> dict:
     events = [json.loads(line) for line in (tmp_path / method / "metrics.jsonl").read_text().splitlines()]
     last = [e for e in events if e["kind"] == "train"][-1]
     return {"gradient_steps": result["gradient_steps"], "final_success": result["final_success"],
-            **{k: last[k] for k in METRICS if k in last}}
+            "weights": load_policy(tmp_path / method).digest, **{k: last[k] for k in METRICS if k in last}}
 
 
 @pytest.mark.parametrize("method", ["r-crr", "r-mpo"])
 def test_a_short_stacking_run_is_reproducible_to_the_bit(tmp_path, method):
-    """The same config gives the same training metrics and success twice, each run collecting
-    its own teacher data: what resuming and comparing runs on one machine rely on. (Numbers
-    pinned in a file would hold on one machine only: XLA's float rounding differs between
-    processors.)"""
+    """The same config gives the same trained weights (their digest), training metrics and
+    success twice, each run collecting its own teacher data: what resuming and comparing runs
+    on one machine rely on. (Numbers pinned in a file would hold on one machine only: XLA's
+    float rounding differs between processors.)"""
     first = _short_run(tmp_path / "first", method)
+    logged = set(METRICS) - ({"kl_mean"} if method == "r-crr" else set())  # R-CRR has no KL constraint
+    assert logged <= first.keys(), "a training metric this comparison relies on is no longer logged"
     assert first == _short_run(tmp_path / "second", method)
-    assert first["gradient_steps"] == 200 and all(np.isfinite(v) for v in first.values())
+    assert first["gradient_steps"] == 200 and all(np.isfinite(v) for k, v in first.items() if k != "weights")
 
 
 class Reach(gym.Env):
