@@ -3,16 +3,16 @@
 import json
 import os
 import signal
-import subprocess
-import threading
 import time
 
 import numpy as np
+import psutil
 import pytest
 
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.run.loop import train
+from robotime.run.parallel import ActorPool
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1, method="r-crr", offline_fraction=0.5, updates_per_step=0.2,
@@ -58,27 +58,66 @@ def test_actors_spend_the_budget_of_the_serial_loop_and_store_the_distribution_e
     assert [m["gradient_steps"] for e, m in ours if m["index"] == 0] == [0]  # R-CRR: no offline phase here
 
 
-def test_an_actor_killed_mid_run_is_replaced_and_its_episode_is_not_counted(tmp_path, local_ray):
-    out = tmp_path / "run"
-    cfg = config(tmp_path, budget=24, actors=2)
-    outcome = {}
-    runner = threading.Thread(target=lambda: outcome.update(train(cfg, out, show_progress=False)))
-    runner.start()
-    deadline = time.time() + 300
-    while len(list((out / "online").glob("*.npz"))) < 2 and time.time() < deadline:  # two episodes stored
-        time.sleep(0.1)
-    # kill -9 of this run's newest actor process (Ray names it after the class), mid-episode
-    pids = subprocess.run(["pgrep", "-n", "-f", "ray::SimulatorActor"], capture_output=True, text=True).stdout.split()
-    os.kill(int(pids[0]), signal.SIGKILL)
-    runner.join(timeout=600)
+# Ray titles an actor's process after its class while it waits, and after the method it runs.
+WAITING, IN_EPISODE = "ray::SimulatorActor", "ray::SimulatorActor.episode"
 
-    assert outcome["online_episodes"] == 12 and outcome["episodes_used"] == 24
-    store = EpisodeStore(out / "online")
-    assert len(store) == 12 and not store.partial_episodes()
+
+def _actor_processes(title: str) -> set[int]:
+    """The pids of this test's actor processes titled ``title`` (the local Ray and its workers
+    are children of this process, so no one else's Ray is touched)."""
+    pids = set()
+    for process in psutil.Process().children(recursive=True):
+        try:
+            name = " ".join(process.cmdline()).strip()
+        except psutil.Error:  # ended meanwhile
+            continue
+        if name == title or (title == IN_EPISODE and name.startswith(IN_EPISODE)):
+            pids.add(process.pid)
+    return pids
+
+
+def test_an_actor_killed_mid_episode_is_replaced_and_a_new_episode_takes_the_place_of_the_one_cut_off(
+        tmp_path, local_ray, monkeypatch):
+    """kill -9 of the actor running episode ``CUT`` while it runs it (the learner has stored two
+    episodes by then): the run replaces the actor, does not count the episode, starts the next
+    index in its place and stores the whole budget."""
+    CUT = 3  # started once two episodes are back
+    out = tmp_path / "run"
+    cfg = config(tmp_path, budget=8, actors=2)
+    start, killed = ActorPool.start, {}
+
+    def start_and_kill_in_the_episode(pool, policy_ref, policy_steps, index, seed, key):
+        waiting = _actor_processes(WAITING)
+        start(pool, policy_ref, policy_steps, index, seed, key)
+        if index != CUT:
+            return
+        # Only the actor just given episode CUT can go from waiting to running an episode while
+        # the learner (this thread) waits here, and Ray retitles an actor waiting before its
+        # reply leaves (the title is never stale once the episode is back), so the one seen
+        # running is running episode CUT, 100 steps long: the kill lands inside it.
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            running = waiting & _actor_processes(IN_EPISODE)
+            if running:
+                (pid,) = running
+                os.kill(pid, signal.SIGKILL)
+                killed[index] = (pid, len(list((out / "online").glob("*.npz"))))  # episodes stored
+                return
+            time.sleep(0.001)
+        raise AssertionError(f"no actor started episode {CUT} within 120 s")
+
+    monkeypatch.setattr(ActorPool, "start", start_and_kill_in_the_episode)
+    outcome = train(cfg, out, show_progress=False)
+
+    assert list(killed) == [CUT] and killed[CUT][1] >= 2  # killed in episode CUT, mid-run
     events = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    lost = [e["index"] for e in events if e["kind"] == "actor_died"]
-    assert len(lost) == 1
-    assert lost[0] not in [m["index"] for _, m in stored(out)]  # the cut-off episode is nowhere in the store
+    assert [e["index"] for e in events if e["kind"] == "actor_died"] == [CUT]
+    assert outcome["online_episodes"] == 4 and outcome["episodes_used"] == 8  # no episode lost to the budget
+    store = EpisodeStore(out / "online")
+    assert len(store) == 4 and not store.partial_episodes()
+    episodes = stored(out)
+    assert sorted(m["index"] for _, m in episodes) == [0, 1, 2, 4]  # CUT's seed is not used again
+    assert all(e["actions"].shape == (100, 5) for e, _ in episodes)  # each one whole
 
 
 def test_actors_refuse_a_users_own_environment(tmp_path):
