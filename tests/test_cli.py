@@ -1,4 +1,5 @@
-"""The command line: teacher-eval JSON, collect (with resume and a kill), export, render."""
+"""The command line: teacher-eval JSON and its controllers, evaluate, demo, collect (with
+resume and a kill), export, render."""
 
 import json
 import os
@@ -11,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robotime.cli import main
+from robotime.cli import build_parser, main
 from robotime.data.episodes import EpisodeStore
+from tiny_runs import tiny_run
 
 
 def test_teacher_eval_writes_the_documented_json(tmp_path, capsys):
@@ -21,9 +23,121 @@ def test_teacher_eval_writes_the_documented_json(tmp_path, capsys):
                  "--quiet"]) == 0
     data = json.loads(out.read_text())
     assert data["task"] == "ministack" and data["teacher"] == "mastery" and data["episodes"] == 4
+    assert data["actions"] == "switch controller (mode arm, switch gripper)"  # the default: the deployed one
     entry = data["per_triplet"]["4"]
     assert 0.0 <= entry["ci95"][0] <= entry["success"] <= entry["ci95"][1] <= 1.0
     assert "triplet 4: success" in capsys.readouterr().out
+
+
+GENERALIST_EPISODES = 8
+
+
+def _generalist_on_triplet_1(out: Path, *acting: str) -> dict:
+    """``robotime teacher-eval`` of the learned generalist on triplet 1, acting as ``acting`` says."""
+    assert main(["teacher-eval", "--teacher", "generalist", "--triplet", "1", "--episodes", str(GENERALIST_EPISODES),
+                 "--json", str(out), "--quiet", *acting]) == 0
+    data = json.loads(out.read_text())
+    assert data["teacher"] == "generalist" and data["episodes"] == GENERALIST_EPISODES
+    assert list(data["per_triplet"]) == ["1"]
+    entry = data["per_triplet"]["1"]
+    assert entry["episodes"] == GENERALIST_EPISODES
+    assert 0.0 <= entry["ci95"][0] <= entry["success"] <= entry["ci95"][1] <= 1.0
+    assert (entry["success"] * GENERALIST_EPISODES).is_integer() and entry["any_step_success"] >= entry["success"]
+    return data
+
+
+@pytest.fixture(scope="module")
+def generalist_argmax(tmp_path_factory) -> dict:
+    return _generalist_on_triplet_1(tmp_path_factory.mktemp("teacher") / "argmax.json", "--gripper", "argmax")
+
+
+def test_teacher_eval_of_the_generalist_on_triplet_1_with_the_switch_gripper_beats_its_argmax(
+        tmp_path, generalist_argmax, capsys):
+    """The README's generalist table in small: on triplet 1 the argmax gripper holds the
+    generalist back and the switch rule lifts it; each JSON names the controller that acted."""
+    switch = _generalist_on_triplet_1(tmp_path / "switch.json", "--gripper", "switch")
+    assert generalist_argmax["actions"] == "mode controller"
+    assert switch["actions"] == "switch controller (mode arm, switch gripper)"
+    assert switch["per_triplet"]["1"]["success"] > generalist_argmax["per_triplet"]["1"]["success"]
+    assert "triplet 1: success" in capsys.readouterr().out
+
+
+def test_teacher_eval_with_sampled_actions_names_them_and_beats_the_argmax_on_triplet_1(
+        tmp_path, generalist_argmax):
+    """The README's sampled row in small: on triplet 1 the generalist's sampled actions do better
+    than its mode."""
+    sampled = _generalist_on_triplet_1(tmp_path / "sampled.json", "--sampled")
+    assert sampled["actions"] == "sampled"
+    assert sampled["per_triplet"]["1"]["success"] > generalist_argmax["per_triplet"]["1"]["success"]
+
+
+def test_evaluate_adds_the_switch_controller_to_an_older_result_and_deploys_it(tmp_path, capsys):
+    run = tiny_run(tmp_path / "bc", method="bc", budget=1, offline_fraction=1.0, offline_updates=2, eval_episodes=1)
+    current = json.loads((run / "result.json").read_text())
+    switch_fields = ("final_switch_success", "final_switch_ci95", "teacher_switch_success", "teacher_switch_ci95")
+    older = {k: v for k, v in current.items() if k not in switch_fields + ("deployed", "result_format")}
+    older |= {"final_success": current["final_mode_success"], "success_ci95": current["final_mode_ci95"],
+              "teacher_success": current["teacher_mode_success"], "teacher_ci95": current["teacher_mode_ci95"]}
+    (run / "result.json").write_text(json.dumps(older))  # as robotime wrote it before the switch rule
+
+    assert main(["evaluate", str(run)]) == 0
+    result = json.loads((run / "result.json").read_text())
+    assert result["result_format"] == 2 and result["deployed"] == "switch"
+    for name in switch_fields:
+        assert result[name] == current[name], name  # the run's own evaluation seeds, so its own numbers
+    assert (result["final_success"], result["success_ci95"]) == (result["final_switch_success"],
+                                                                 result["final_switch_ci95"])
+    assert (result["teacher_success"], result["teacher_ci95"]) == (result["teacher_switch_success"],
+                                                                   result["teacher_switch_ci95"])
+    assert result["final_mode_success"] == current["final_mode_success"]  # the older numbers, kept as the mode's
+    printed = capsys.readouterr().out
+    assert (f"{run}: success {100 * result['final_success']:.1f} % vs teacher {100 * result['teacher_success']:.1f} %, "
+            "both by the switch controller") in printed
+    assert main(["evaluate", str(run)]) == 0  # a current result is left as it is
+    assert json.loads((run / "result.json").read_text()) == result
+
+
+def test_demo_trains_bc_and_crr_on_teacher_episodes_and_r_crr_on_half_and_tables_them(tmp_path, monkeypatch, capsys):
+    """``robotime demo``'s plan and its table and plot, its three runs stubbed: a demo run
+    (20,000 gradient steps of BC and of CRR, 100 evaluation episodes) has no small size."""
+    from robotime.run.results import RESULT_FORMAT
+    from robotime.study import demo
+
+    planned = []
+
+    def stub_train(config, out, show_progress=True):
+        planned.append((config, Path(out)))
+        n = len(planned)
+        result = {"result_format": RESULT_FORMAT, "deployed": "switch", "method": config.method,
+                  "budget": config.budget, "offline_fraction": config.offline_fraction,
+                  "episodes_used": config.budget, "online_episodes": config.n_online,
+                  "final_success": 0.1 * n, "success_ci95": [0.05 * n, 0.2 * n], "final_mode_success": 0.01 * n,
+                  "final_sampled_success": 0.02 * n, "gradient_steps": 1000 * n, "wall_seconds": 10.0 * n,
+                  "teacher_success": 0.65, "teacher_ci95": [0.553, 0.736], "teacher_mode_success": 0.14}
+        Path(out).mkdir(parents=True)
+        (Path(out) / "result.json").write_text(json.dumps(result))
+        (Path(out) / "metrics.jsonl").write_text(json.dumps({"kind": "eval", "episodes_used": config.budget,
+                                                             "success": result["final_success"]}) + "\n")
+        return result
+
+    monkeypatch.setattr(demo, "train", stub_train)
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--budget", "6", "--seed", "3", "--quiet"]) == 0
+    assert [(c.method, c.offline_fraction, c.n_offline, c.n_online) for c, _ in planned] == [
+        ("bc", 1.0, 6, 0), ("crr", 1.0, 6, 0), ("r-crr", 0.5, 3, 3)]
+    for config, run_dir in planned:
+        assert (config.task, config.triplet, config.teacher, config.budget, config.seed) == (
+            "ministack", "1", "generalist", 6, 3)
+        assert config.dataset_cache == str(out / "datasets") and run_dir == out / config.method  # one teacher dataset
+    table = (out / "table.txt").read_text().splitlines()
+    assert [line.split()[0] for line in table] == ["method", "teacher", "bc", "crr", "r-crr"]
+    assert table[1].split()[1:4] == ["65.0%", "55.3-", "73.6%"] and table[1].split()[4] == "14.0%"
+    assert table[4].split()[1:4] == ["6", "0.50", "30.0%"]
+    assert (out / "success_vs_episodes.png").stat().st_size > 5_000
+    printed = capsys.readouterr().out
+    assert "== r-crr: 3 teacher + 3 student episodes" in printed and "\n".join(table) in printed
+    defaults = build_parser().parse_args(["demo"])
+    assert (defaults.budget, defaults.out) == (200, "runs/demo")  # the README's demo
 
 
 def test_teacher_eval_in_parallel_scores_the_same_episodes(tmp_path):
