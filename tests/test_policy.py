@@ -34,7 +34,7 @@ def _observations(n: int, triplet: str = "4") -> dict[str, np.ndarray]:
 def test_the_exported_file_gives_the_run_students_distribution(trained_run, tmp_path):
     run, learner, state = load_trained(trained_run)
     obs = _observations(5)
-    expected = jax.device_get(learner.actor.apply(state.actor_params, run._student_obs(obs)))
+    expected = jax.device_get(learner.actor.apply(state.actor_params, run.student_obs(obs)))
     assert main(["export-policy", str(trained_run), "--out", str(tmp_path / "p.policy")]) == 0
     for policy in (load_policy(trained_run), load_policy(tmp_path / "p.policy")):
         dist = policy(obs)

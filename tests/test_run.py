@@ -88,7 +88,7 @@ def test_the_student_sees_of_its_previous_action_what_the_config_says(tmp_path, 
     assert fields.get("previous_action") == (None if width is None else (width,))
     obs, _ = run.env.reset(seed=0)
     obs, *_ = run.env.step(np.array([0.5, -0.5, 0.2, 0.1, 1.0], np.float32))
-    student = run._student_obs({k: v[None] for k, v in obs.items()})
+    student = run.student_obs({k: v[None] for k, v in obs.items()})
     assert {k: v.shape[1:] for k, v in student.items() if v.ndim == 2} == fields
     if seen == "gripper":  # the gripper command, 1, normalised as in the full vector
         expected = (1.0 - run.normalizer.mean["previous_action"][-1]) / run.normalizer.std["previous_action"][-1]

@@ -170,7 +170,7 @@ class Run:
         return build_learner(self.config, self.env, self.keys)
 
     # -- pieces ----------------------------------------------------------------------
-    def _student_obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def student_obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """What the student networks see of batched ``obs`` (``run.student.student_view``)."""
         return student_view(obs, self.keys, self.normalizer, self.config.student_previous_action)
 
@@ -185,7 +185,7 @@ class Run:
 
     def _student_actor(self, learner: Learner, state: LearnerState, key: jax.Array):
         proposals = (state.critic_params, self.teacher) if self.config.teacher_proposals else None
-        return student_actor(learner, state.actor_params, self._student_obs, key, proposals)
+        return student_actor(learner, state.actor_params, self.student_obs, key, proposals)
 
     def _evaluate(self, learner: Learner, state: LearnerState, episodes: int, label: str,
                   acting: str = "mode") -> EvalResult:
@@ -198,15 +198,15 @@ class Run:
         key = jax.random.PRNGKey(EVAL_SEED_OFFSET + self.config.seed)
 
         def sampled(obs: dict[str, np.ndarray]) -> np.ndarray:
-            student_obs = self._student_obs(batch_obs(obs))
+            student_obs = self.student_obs(batch_obs(obs))
             return np.asarray(learner.act(state.actor_params, student_obs, jax.random.fold_in(key, next(counter)))[0][0])
 
         def distribution(obs: dict[str, np.ndarray]) -> ActionDistribution:
-            params = learner.distribution(state.actor_params, self._student_obs(obs))
+            params = learner.distribution(state.actor_params, self.student_obs(obs))
             return ActionDistribution.from_params(jax.device_get(params))
 
         def q_values(obs: dict[str, np.ndarray], actions: np.ndarray) -> np.ndarray:
-            return np.asarray(learner.q_values(state.critic_params, self._student_obs(batch_obs(obs)), actions[None]))[0]
+            return np.asarray(learner.q_values(state.critic_params, self.student_obs(batch_obs(obs)), actions[None]))[0]
 
         env = self.eval_env
         if acting == "sampled":
@@ -485,7 +485,7 @@ class Run:
         c = self.config
         batch = s.sampler.sample(np.random.default_rng([c.seed, step]), c.batch_size, c.n_step, c.discount,
                                  reward_key=self.method.reward_key, step=step)
-        batch = {**batch, "obs": self._student_obs(batch["obs"]), "next_obs": self._student_obs(batch["next_obs"])}
+        batch = {**batch, "obs": self.student_obs(batch["obs"]), "next_obs": self.student_obs(batch["next_obs"])}
         return batch, jax.random.PRNGKey(c.seed * 7919 + step)
 
     def _progress_count(self, s: _Session) -> dict[str, int]:

@@ -92,7 +92,7 @@ def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollou
             t = int(rng.integers(len(ep["actions"])))
             obs_t = {k: v[t] for k, v in ep["obs"].items()}
             restore(run.env, int(meta["seed"]), ep["actions"][:t], obs_t)
-            student_obs = run._student_obs(batch_obs(obs_t))
+            student_obs = run.student_obs(batch_obs(obs_t))
             current = learner.actor.apply(state.actor_params, student_obs)
             key, prior_key, roll_key = jax.random.split(key, 3)
             if learner.method.prior == "behaviour_actions":
@@ -133,7 +133,7 @@ def _rollout_return(run: Any, learner: Any, state: Any, seed: int, history: np.n
         discount *= gamma
         if terminated or truncated:
             return ret
-        student_obs = run._student_obs(batch_obs(obs))
+        student_obs = run.student_obs(batch_obs(obs))
         if mode:
             action = np.asarray(learner.mode_action(state.actor_params, student_obs)[0])
         else:
