@@ -139,3 +139,38 @@ def test_without_a_gripper_a_distribution_is_its_gaussian_part():
     assert np.array_equal(without.mode(), np.clip(mean, -1, 1)) and without.sample(rng).shape == (6, 3)
     with pytest.raises(ValueError, match="gripper_logits must have shape"):
         ActionDistribution(mean, std, np.zeros((6, 3), np.float32))
+
+
+class Declares(gym.Wrapper):
+    """A user's wrapper that declares what robotime reads of an environment (its keyword arguments)."""
+
+    def __init__(self, env: gym.Env, **declared):
+        super().__init__(env)
+        for name, value in declared.items():
+            setattr(self, name, value)
+
+
+def test_a_wrappers_declarations_are_read_the_outermost_winning():
+    from robotime.run.contract import check_env, critic_support, episode_limit
+    from robotime.spaces import action_layout
+    from robotime.teachers.base import check_teacher
+
+    gripper = ActionLayout(arm_dims=2, gripper=True)
+    inner = Reach(2, gripper=True)  # declares ActionLayout(arm_dims=2, gripper=True) and reward_range (0, 1)
+    inner.episode_steps = 40
+    plain = Reach(2, gripper=True)
+    del plain.action_layout  # declares none: its three action entries are continuous
+    assert action_layout(plain) == ActionLayout(3, gripper=False)
+    # action_layout: a wrapper's own, under another wrapper that declares nothing
+    assert action_layout(TimeLimit(Declares(plain, action_layout=gripper), 9)) == gripper
+    assert action_layout(Declares(inner, action_layout=ActionLayout(3, gripper=False))) == ActionLayout(3, False)
+    assert action_layout(TimeLimit(inner, 9)) == gripper  # the environment's own, under a wrapper
+    env = check_env(TimeLimit(Declares(plain, action_layout=gripper), 9))
+    check_teacher(Pointing(gripper), env, env.reset(seed=0)[0])  # the teacher of the declared layout fits
+    # episode_steps: the wrapper's over the environment's, and over a TimeLimit around it
+    assert episode_limit(Declares(inner, episode_steps=7)) == 7 and episode_limit(inner) == 40
+    assert episode_limit(TimeLimit(Declares(plain, episode_steps=7), 9)) == 7
+    # reward_range: the wrapper's over the environment's (0, 1), which gives [0, 100]
+    config = critic_support(RunConfig(discount=0.99), Declares(inner, reward_range=(-1.0, 0.0)))
+    assert (config.critic_v_min, config.critic_v_max) == pytest.approx((-100.0, 0.0))
+    assert critic_support(RunConfig(discount=0.99), Declares(inner)).critic_v_max == pytest.approx(100.0)

@@ -3,6 +3,9 @@ one step before anything is collected, so that no robot time goes into a run tha
 
 - Episodes end: the environment has an ``episode_steps`` attribute, a ``TimeLimit``
   wrapper or a registered ``max_episode_steps``.
+- The attributes an environment declares (``episode_steps``, ``action_layout``,
+  ``reward_range``) may be declared by a wrapper around it instead: the outermost
+  declaration wins (``robotime.spaces.declared``).
 - Observations are a ``Dict`` of arrays; a plain ``Box`` is taken as one key, ``state``.
 - Actions are a ``Box`` of shape ``(n,)``. Without more, all n dimensions are continuous;
   bounds other than [-1, 1] are rescaled to it (the policy acts in [-1, 1]). An environment
@@ -13,8 +16,7 @@ one step before anything is collected, so that no robot time goes into a run tha
   (what the critic learns from; else the step's reward), ``shaped_reward`` (what MPO learns
   from; else the sparse one) and ``success`` (the task is solved at this step; else
   Gymnasium-Robotics' ``is_success``, else a positive sparse reward).
-- The critic's support is derived from a ``reward_range = (r_min, r_max)`` attribute (of the
-  environment or of a wrapper around it), the bounds of those rewards per step (robotime's
+- The critic's support is derived from a ``reward_range = (r_min, r_max)`` attribute, the bounds of those rewards per step (robotime's
   tasks: (0, 1)), unless the run sets ``critic_v_min`` and ``critic_v_max``.
 """
 
@@ -28,7 +30,7 @@ from gymnasium.wrappers import RescaleAction, TimeLimit, TransformObservation
 
 from robotime.agents.critic import return_support
 from robotime.config import ConfigError, RunConfig
-from robotime.spaces import STATE_KEY, action_layout, continuous_bounds
+from robotime.spaces import STATE_KEY, action_layout, continuous_bounds, declared
 
 INFO_KEYS = ("success", "sparse_reward", "shaped_reward")  # what robotime reads of a step's info
 
@@ -57,8 +59,9 @@ def _time_limit(env: gym.Env) -> int | None:
 
 def episode_limit(env: gym.Env) -> int:
     """The most steps an episode of ``env`` can take: its ``episode_steps`` (robotime's
-    tasks), a ``TimeLimit`` wrapper's, or its registered ``max_episode_steps``."""
-    limit = (getattr(env.unwrapped, "episode_steps", None) or _time_limit(env)
+    tasks; a wrapper's declaration wins), a ``TimeLimit`` wrapper's, or its registered
+    ``max_episode_steps``."""
+    limit = (declared(env, "episode_steps") or _time_limit(env)
              or (env.spec.max_episode_steps if env.spec else None))
     if not limit:
         raise ConfigError(f"cannot tell how long episodes of {env.unwrapped} last, so the student replay cannot be sized; "
@@ -84,17 +87,14 @@ def critic_support(config: RunConfig, env: gym.Env) -> RunConfig:
     ``env``'s ``reward_range`` and the discount (``agents.critic.return_support``)."""
     if None not in (config.critic_v_min, config.critic_v_max):
         return config
+    reward_range = declared(env, "reward_range")  # a wrapper's, else the environment's own
     try:
-        declared = env.get_wrapper_attr("reward_range")  # a wrapper's, else the environment's own
-    except AttributeError:
-        declared = None
-    try:
-        low, high = (float(r) for r in declared)
+        low, high = (float(r) for r in reward_range)
         valid = bool(np.isfinite([low, high]).all() and low <= high)
     except (TypeError, ValueError):
         valid = False
     if not valid:
-        got = "declares no reward_range" if declared is None else f"has reward_range {declared!r}"
+        got = "declares no reward_range" if reward_range is None else f"has reward_range {reward_range!r}"
         raise ConfigError(f"the critic's support cannot be derived: the environment {got}. Give it "
                           "'reward_range = (r_min, r_max)', finite bounds of its reward per step, or set "
                           "RunConfig.critic_v_min and critic_v_max (the bounds of its discounted returns)")
@@ -103,7 +103,7 @@ def critic_support(config: RunConfig, env: gym.Env) -> RunConfig:
     v_max = v_max if config.critic_v_max is None else config.critic_v_max
     if not v_max > v_min:
         raise ConfigError(f"the critic's support [{v_min:g}, {v_max:g}] (given ends, and ends derived from "
-                          f"reward_range {declared!r}) is not an interval: set both critic_v_min and critic_v_max")
+                          f"reward_range {reward_range!r}) is not an interval: set both critic_v_min and critic_v_max")
     return dataclasses.replace(config, critic_v_min=float(v_min), critic_v_max=float(v_max))
 
 
