@@ -5,6 +5,12 @@ with a gripper, the gripper command as a class index (0 = open, 1 = close). ``Ac
 says which; the stacking tasks' layout (``STACKING``) is the arm's Cartesian velocity in x,
 y, z and its rotation about z, then the gripper.
 
+These are the policy's units, the ones every teacher, store and learner speaks; an
+environment's own bounds [low, high] are mapped onto them (``robotime.run.contract``). An
+``ActionDistribution`` in an environment's units carries those ``bounds`` (made by
+``to_bounds``: ``robotime.policy.Policy.distribution``), and its mode and samples are clipped
+to them instead.
+
 The distribution is a diagonal Gaussian over the continuous dimensions times, with a gripper,
 a categorical over its two classes. Its parameters are plain arrays (``mean``, ``std``,
 ``gripper_logits``; without a gripper ``gripper_logits`` has no entries) so that they can be
@@ -108,11 +114,13 @@ def gripper_probs(params: Mapping[str, Any], xp: Any = np) -> Any:
 
 @dataclass(frozen=True)
 class ActionDistribution:
-    """A batch of action distributions held as numpy arrays (leading batch axis)."""
+    """A batch of action distributions held as numpy arrays (leading batch axis), in the
+    policy's units [-1, 1], or in the units of ``bounds``, (low, high) per continuous dimension."""
 
     mean: np.ndarray
     std: np.ndarray
     gripper_logits: np.ndarray
+    bounds: tuple[np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         b = self.mean.shape[:-1]
@@ -123,7 +131,12 @@ class ActionDistribution:
             raise ValueError(f"gripper_logits must have shape {b + (GRIPPER_CLASSES,)} (a gripper) or {b + (0,)} "
                              f"(none); got {self.gripper_logits.shape}")
         if not np.all(self.std > 0):
-            raise ValueError("arm std must be strictly positive")
+            wrong = ~(self.std > 0)  # NaN too
+            dims = [int(d) for d in np.unique(np.nonzero(wrong)[-1])]
+            value = float(self.std[..., dims[0]][wrong[..., dims[0]]].flat[0])
+            raise ValueError(f"arm std must be positive in every dimension; dimension {dims[0]} has std {value:g}"
+                             + (f" (so do dimensions {dims[1:]})" if dims[1:] else "")
+                             + ": give each a positive floor, e.g. np.maximum(std, 1e-3)")
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "ActionDistribution":
@@ -139,9 +152,23 @@ class ActionDistribution:
     def params(self) -> dict[str, np.ndarray]:
         return {"mean": self.mean, "std": self.std, "gripper_logits": self.gripper_logits}
 
+    def _arm_bounds(self) -> tuple[Any, Any]:
+        return (-1.0, 1.0) if self.bounds is None else self.bounds
+
+    def to_bounds(self, low: np.ndarray, high: np.ndarray) -> "ActionDistribution":
+        """This distribution of the policy's units in the units of bounds [low, high] per
+        continuous dimension: -1 is ``low``, 1 is ``high``."""
+        if self.bounds is not None:
+            raise ValueError("this distribution is in an environment's units already")
+        low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+        half = (high - low) / 2.0
+        return ActionDistribution((low + (self.mean + 1.0) * half).astype(np.float32),
+                                  (self.std * half).astype(np.float32), self.gripper_logits, (low, high))
+
     def sample(self, rng: np.random.Generator) -> np.ndarray:
-        """Draw actions; the arm part is clipped to [-1, 1] (the env clips as well)."""
-        arm = np.clip(self.mean + self.std * rng.standard_normal(self.mean.shape), -1.0, 1.0).astype(np.float32)
+        """Draw actions; the arm part is clipped to the bounds, [-1, 1] (the env clips as well)."""
+        low, high = self._arm_bounds()
+        arm = np.clip(self.mean + self.std * rng.standard_normal(self.mean.shape), low, high).astype(np.float32)
         if self.gripper_logits.shape[-1] == 0:
             return arm
         p_close = gripper_probs(self.params())[..., 1]
@@ -152,7 +179,14 @@ class ActionDistribution:
         return log_prob(self.params(), np.asarray(actions, np.float32))
 
     def mode(self) -> np.ndarray:
-        return mode(self.params()).astype(np.float32)
+        """The most likely action, the arm clipped to the bounds, [-1, 1]."""
+        if self.bounds is None:
+            return mode(self.params()).astype(np.float32)
+        arm = np.clip(self.mean, *self.bounds).astype(np.float32)
+        if self.gripper_logits.shape[-1] == 0:
+            return arm
+        grip = np.argmax(self.gripper_logits, axis=-1).astype(np.float32)
+        return np.concatenate([arm, grip[..., None]], axis=-1)
 
     def __getitem__(self, idx: Any) -> "ActionDistribution":
-        return ActionDistribution(self.mean[idx], self.std[idx], self.gripper_logits[idx])
+        return ActionDistribution(self.mean[idx], self.std[idx], self.gripper_logits[idx], self.bounds)

@@ -10,18 +10,26 @@ written by ``Policy.save`` (``robotime export-policy RUN --out FILE``) and retur
   is the mode controller, the paper's evaluation;
 - ``policy.act(obs, deterministic=True)``: the raw environment observation (one, or a
   batch with a leading axis) in, the mode action out (stateless, so its gripper is the
-  argmax), or a sample with ``deterministic=False``: in the policy's [-1, 1], or, loaded
-  with ``env``, in that environment's action bounds;
+  argmax), or a sample with ``deterministic=False``;
 - ``policy.distribution(obs)``: the ``ActionDistribution`` it acts from;
-- ``policy(obs)``: the same for a batch, so a policy is a ``Teacher`` and relabels
-  episodes like every other teacher.
+- ``policy(obs)``: the distribution for a batch in the policy's units, so a policy is a
+  ``Teacher`` and relabels episodes like every other teacher.
+
+Units: ``act``, ``distribution`` and ``controller`` give the environment's units, its action
+bounds [low, high] per continuous dimension as the run recorded them, and take
+``units="normalised"`` for the policy's own [-1, 1] (``UNITS``; a run rescales an
+environment's bounds to them, ``robotime.run.contract``). ``load_policy(path, env=env)``
+checks ``env`` against the policy and refuses one of other bounds. A policy file of format
+version 1, or a run directory written before runs recorded their bounds, records none: it acts
+in [-1, 1] unless loaded with ``env``, whose bounds it then takes.
 
 A policy file is one flax-msgpack dictionary: the format name and version, the actor's
 weights, its network sizes, the observation spec it reads (keys, per-step shapes and
 dtypes of the network's inputs), the observation normaliser, what it sees of its
-previous action, the action layout, and where it came from (method, task, triplet,
-teacher, seed). ``policy.digest`` hashes what decides its behaviour (weights, spec,
-normaliser, sizes): teacher datasets and evaluations are cached under it.
+previous action, the action layout, the environment's action bounds, and where it came
+from (method, task, triplet, teacher, seed). ``policy.digest`` hashes what decides its
+behaviour in its own units (weights, spec, normaliser, sizes; not the bounds): teacher
+datasets and evaluations are cached under it.
 """
 
 from __future__ import annotations
@@ -41,11 +49,14 @@ from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import STACKING, ActionDistribution, ActionLayout
 from robotime.gripper import DeterministicController
 from robotime.config import RunConfig
+from robotime.run.contract import read_action_bounds
 from robotime.run.student import student_view
 from robotime.spaces import PREVIOUS_ACTION, STATE_KEY, action_layout, continuous_bounds
 
 POLICY_FORMAT = "robotime-policy"
-POLICY_VERSION = 1
+POLICY_VERSION = 2  # 2: the environment's action bounds
+UNITS = ("env", "normalised")  # the environment's action bounds, or the policy's [-1, 1]
+Bounds = tuple[np.ndarray, np.ndarray]
 
 
 class PolicyError(ValueError):
@@ -56,10 +67,11 @@ class Policy:
     """An actor network with its weights and the observation pipeline it was trained with."""
 
     def __init__(self, spec: ObsSpec, network: NetworkConfig, params: Any, normalizer: ObsNormalizer,
-                 previous_action: str = "none", source: Mapping[str, Any] | None = None):
+                 previous_action: str = "none", source: Mapping[str, Any] | None = None,
+                 action_bounds: Bounds | None = None):
         self.spec, self.network, self.normalizer = spec, network, normalizer
         self.previous_action, self.source = previous_action, dict(source or {})
-        self._bounds: tuple[np.ndarray, np.ndarray] | None = None  # the environment's, where not [-1, 1]
+        self.action_bounds = None if action_bounds is None else self._checked_bounds(action_bounds)
         self.actor = Actor(spec, network)
         template = jax.eval_shape(self.actor.init, jax.random.PRNGKey(0), dummy_obs(spec))  # shapes only
         try:
@@ -105,45 +117,80 @@ class Policy:
         s = self.source
         return f"{s.get('task', '?')} triplet {s.get('triplet', '?')}" if s else "an unknown task"
 
-    def distribution(self, obs: Mapping[str, Any]) -> ActionDistribution:
-        """The action distribution at one observation or a batch (leading axis kept as given)."""
+    def _normalised(self, obs: Mapping[str, Any]) -> ActionDistribution:
         inputs, single = self._inputs(obs)
         dist = ActionDistribution.from_params(jax.device_get(self._apply(self.params, inputs)))
         return dist[0] if single else dist
 
+    def _env_units(self, units: str) -> bool:
+        """Whether ``units`` asks for the environment's units (and a check that it is one of ``UNITS``)."""
+        if units not in UNITS:
+            raise PolicyError(f"units={units!r}: choose one of {UNITS} (the environment's action bounds, or the "
+                              "policy's [-1, 1])")
+        return units == "env" and self.action_bounds is not None
+
+    def distribution(self, obs: Mapping[str, Any], units: str = "env") -> ActionDistribution:
+        """The action distribution at one observation or a batch (leading axis kept as given),
+        in the environment's units (its mode and samples within its bounds) or, with
+        ``units="normalised"``, the policy's [-1, 1]."""
+        dist = self._normalised(obs)
+        return dist.to_bounds(*self.action_bounds) if self._env_units(units) else dist
+
     def __call__(self, obs: Mapping[str, np.ndarray]) -> ActionDistribution:
-        """The teacher protocol: batched observations in, a batch of distributions out."""
-        return self.distribution(obs)
+        """The teacher protocol: batched observations in, a batch of distributions out, in the
+        policy's units as every teacher speaks (``robotime.teachers.base``)."""
+        return self._normalised(obs)
 
-    def act(self, obs: Mapping[str, Any], deterministic: bool = True,
-            rng: np.random.Generator | None = None) -> np.ndarray:
-        """The action for one observation (or a batch): the mode, or a sample with ``deterministic=False``."""
-        dist = self.distribution(obs)
-        return self._to_env(dist.mode() if deterministic else dist.sample(rng or np.random.default_rng()))
+    def act(self, obs: Mapping[str, Any], deterministic: bool = True, rng: np.random.Generator | None = None,
+            units: str = "env") -> np.ndarray:
+        """The action for one observation (or a batch): the mode, or a sample with ``deterministic=False``;
+        in the environment's units, or the policy's [-1, 1] with ``units="normalised"``."""
+        to_env = self._env_units(units)
+        dist = self._normalised(obs)
+        action = dist.mode() if deterministic else dist.sample(rng or np.random.default_rng())
+        return self._to_env(action) if to_env else action
 
-    def controller(self, gripper: str = "switch") -> DeterministicController:
+    def controller(self, gripper: str = "switch", units: str = "env") -> DeterministicController:
         """The deterministic policy for one episode at a time (``reset()`` at its start):
         the mode arm, the gripper by ``gripper`` ("switch", the deployed controller's:
-        ``robotime.gripper``; or "argmax", the mode controller's)."""
-        return DeterministicController(self.distribution, gripper, to_env=self._to_env)
+        ``robotime.gripper``; or "argmax", the mode controller's); its actions in ``units``."""
+        return DeterministicController(self._normalised, gripper, to_env=self._to_env if self._env_units(units) else None)
 
     def _to_env(self, action: np.ndarray) -> np.ndarray:
-        """An action of the policy's [-1, 1] in the environment's bounds (``check_action_space``)."""
-        if self._bounds is None:
-            return action
-        low, high = self._bounds
+        """An action of the policy's [-1, 1] in the environment's bounds."""
+        low, high = self.action_bounds
         action = np.array(action, np.float32)
         action[..., : len(low)] = low + (action[..., : len(low)] + 1.0) * (high - low) / 2.0
         return action
 
+    def _checked_bounds(self, bounds: Any) -> Bounds:
+        n = self.network.action.arm_dims
+        try:
+            low, high = (np.asarray(b, np.float32) for b in bounds)
+            valid = low.shape == high.shape == (n,) and bool(np.all(np.isfinite([low, high])) and np.all(low < high))
+        except (TypeError, ValueError):
+            valid = False
+        if not valid:
+            raise PolicyError(f"the action bounds {bounds!r} are not {n} finite intervals, one per continuous "
+                              "dimension of the policy's actions")
+        return low, high
+
     def check_action_space(self, env: Any) -> None:
-        """Refuse an environment whose actions this policy does not give; from now on act in its
-        bounds where they are not [-1, 1] (a run rescaled them: ``robotime.run.contract``)."""
+        """Refuse an environment whose actions this policy does not give, or whose bounds are not
+        those it was trained in (its actions would mean other motions there); a policy that
+        records no bounds (module docstring) takes the environment's from now on."""
         layout = action_layout(env)
         if layout != self.network.action:
             raise PolicyError(f"the environment's actions are {layout}; the policy, trained on {self._trained_on()}, "
                               f"gives {self.network.action}")
-        self._bounds = continuous_bounds(env)
+        unit = (-np.ones(layout.arm_dims, np.float32), np.ones(layout.arm_dims, np.float32))
+        low, high = continuous_bounds(env) or unit
+        if self.action_bounds is not None and not (np.allclose(low, self.action_bounds[0])
+                                                   and np.allclose(high, self.action_bounds[1])):
+            raise PolicyError(f"the environment's action bounds {low} to {high} are not those the policy was trained "
+                              f"in, {self.action_bounds[0]} to {self.action_bounds[1]}: give the environment it was "
+                              "trained on, or load it without env and map act(obs, units='normalised') yourself")
+        self.action_bounds = (low, high)
 
     def check_observation_space(self, space: Any) -> None:
         """Refuse, naming what differs, an environment whose observations this policy cannot read."""
@@ -177,9 +224,11 @@ class Policy:
         return h.hexdigest()[:16]
 
     def to_bytes(self) -> bytes:
+        bounds = None if self.action_bounds is None else {"low": self.action_bounds[0].tolist(),
+                                                          "high": self.action_bounds[1].tolist()}
         return flax.serialization.msgpack_serialize({
             "format": POLICY_FORMAT, "version": POLICY_VERSION, "behaviour": json.dumps(self._behaviour()),
-            "source": json.dumps(self.source),
+            "source": json.dumps(self.source), "action_bounds": json.dumps(bounds),
             "params": flax.serialization.to_state_dict(jax.device_get(self.params)),
         })
 
@@ -215,6 +264,8 @@ class Policy:
                                        {k: np.asarray(v, np.float32) for k, v in norm["std"].items()})
             layout, previous_action = behaviour["action_layout"], behaviour["previous_action"]
             params = payload["params"]
+            bounds = json.loads(payload["action_bounds"]) if payload["version"] >= 2 else None  # 1: none recorded
+            bounds = None if bounds is None else (bounds["low"], bounds["high"])
         except (KeyError, TypeError, ValueError) as err:
             raise PolicyError(f"{origin} is a truncated or corrupt robotime policy file ({err!r}); {fix}") from None
         try:
@@ -222,13 +273,14 @@ class Policy:
         except ValueError as err:
             raise PolicyError(f"{origin}: {err}") from None
         try:
-            return cls(spec, network, params, normalizer, previous_action, source)
+            return cls(spec, network, params, normalizer, previous_action, source, bounds)
         except PolicyError as err:
             raise PolicyError(f"{origin}: {err}") from None
 
     @classmethod
     def from_run(cls, run_dir: str | Path) -> "Policy":
-        """The student of a run directory at its last checkpoint."""
+        """The student of a run directory at its last checkpoint, in the action bounds the run
+        recorded (none for a run written before runs recorded them)."""
         run_dir = Path(run_dir)
         needed = [run_dir / n for n in ("config.json", "checkpoint.msgpack", "normalizer.json")]
         absent = [p.name for p in needed if not p.exists()]
@@ -248,13 +300,17 @@ class Policy:
                   "teacher": config.teacher, "seed": config.seed, "budget": config.budget,
                   "gradient_steps": int(checkpoint["state"]["step"]), "run": str(run_dir)}
         layout = ActionLayout.from_json(learner["action"]) if "action" in learner else STACKING
-        return cls(spec, dataclasses.replace(config.learner.network, action=layout), params,
-                   ObsNormalizer.load(needed[2]), config.student_previous_action, source)
+        try:
+            bounds = read_action_bounds(run_dir)
+            return cls(spec, dataclasses.replace(config.learner.network, action=layout), params,
+                       ObsNormalizer.load(needed[2]), config.student_previous_action, source, bounds)
+        except ValueError as err:  # PolicyError, ConfigError
+            raise PolicyError(f"{run_dir}: {err}") from None
 
 
 def load_policy(path: str | Path, env: Any = None) -> Policy:
     """A policy file or a trained run directory, ready to act (see module docstring);
-    with ``env``, checked first to read that environment's observations."""
+    with ``env``, checked first to read that environment's observations and act in its bounds."""
     path = Path(path)
     if path.is_dir():
         policy = Policy.from_run(path)

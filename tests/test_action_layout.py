@@ -101,14 +101,17 @@ def test_an_arm_of_any_size_with_or_without_a_gripper_trains_end_to_end(tmp_path
         episode = store.load(store.indices()[0])[0]
         assert store.layout == layout and episode["actions"].shape == (12, layout.action_dims)
         assert episode["behaviour"]["gripper_logits"].shape == (12, layout.gripper_classes)
-    policy = load_policy(tmp_path / "run")
+    policy = load_policy(tmp_path / "run")  # in the environment's bounds, which the run recorded
     obs, _ = Reach(dims, gripper).reset(seed=1)
-    for acting in (policy.act(obs), policy.act(obs, deterministic=False), policy.controller("switch")(obs)):
-        assert acting.shape == (layout.action_dims,) and np.all(np.abs(acting[:dims]) <= 1.0)
-    in_env = load_policy(tmp_path / "run", env=Reach(dims, gripper))  # acts in the environment's own bounds
     bound = 1.0 if gripper else 0.5
-    np.testing.assert_allclose(in_env.act(obs)[:dims], bound * policy.act(obs)[:dims], atol=1e-6)
-    assert np.array_equal(in_env.act(obs)[dims:], policy.act(obs)[dims:])
+    for units, within in (("normalised", 1.0), ("env", bound)):
+        for acting in (policy.act(obs, units=units), policy.act(obs, deterministic=False, units=units),
+                       policy.controller("switch", units=units)(obs)):
+            assert acting.shape == (layout.action_dims,) and np.all(np.abs(acting[:dims]) <= within + 1e-6)
+    in_env = load_policy(tmp_path / "run", env=Reach(dims, gripper))
+    np.testing.assert_allclose(policy.act(obs), in_env.act(obs), atol=1e-6)  # with env or without: its units
+    np.testing.assert_allclose(policy.act(obs)[:dims], bound * policy.act(obs, units="normalised")[:dims], atol=1e-6)
+    assert np.array_equal(policy.act(obs)[dims:], policy.act(obs, units="normalised")[dims:])
     with pytest.raises(ValueError, match="the environment's actions are"):
         load_policy(tmp_path / "run", env=Reach(dims, not gripper))
     saved = load_policy(policy.save(tmp_path / "reach.policy"))

@@ -17,7 +17,7 @@ import pytest
 from robotime.cli import main
 from robotime.config import RunConfig
 from robotime.run.names import check_names
-from robotime.distributions import ActionLayout
+from robotime.distributions import ActionDistribution, ActionLayout
 from robotime.run.loop import train
 
 DOC = Path(__file__).parents[1] / "docs" / "bad-inputs.md"
@@ -92,6 +92,22 @@ def _load_policy(path: str) -> str:
     return _error(lambda: load_policy(path))
 
 
+class _Teacher:
+    """A user's teacher of ``_Env``'s five continuous dimensions, its mean and std as given."""
+
+    def __init__(self, mean: list[float], std: list[float]):
+        self.mean, self.std = np.float32([mean]), np.float32([std])
+
+    def __call__(self, obs):
+        n = len(obs["state"])
+        return ActionDistribution(np.repeat(self.mean, n, 0), np.repeat(self.std, n, 0), np.zeros((n, 0), np.float32))
+
+
+def _teach(teacher: _Teacher) -> str:
+    config = RunConfig(method="bc", budget=2, offline_fraction=1.0)
+    return _error(lambda: train(config, "run", env=_env(reward_range=(0.0, 1.0)), teacher=teacher, show_progress=False))
+
+
 def _store(path: str) -> str:
     from robotime.data.episodes import EpisodeStore
 
@@ -137,6 +153,8 @@ CASES: dict[str, Callable[[], str]] = {
         self.observation_space.sample(), [0.0, 1.0], False, False, {})))),
     "env-reward-range": lambda: _error(lambda: _support(_env())),
     "api-actors-own-env": lambda: _error(lambda: train(RunConfig(actors=2), "run", env=_env())),
+    "api-teacher-bounds": lambda: _teach(_Teacher([0.0, 0.0, 5.0, 0.0, 0.0], [0.1] * 5)),
+    "api-teacher-std": lambda: _teach(_Teacher([0.0] * 5, [0.1, 0.0, 0.1, 0.1, 0.1])),
     "api-load-policy-missing": lambda: _load_policy("nowhere"),
     "api-load-policy-garbage": lambda: (Path("bad.policy").write_bytes(b"garbage"), _load_policy("bad.policy"))[1],
     "file-store-missing": lambda: _store("nowhere"),

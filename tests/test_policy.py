@@ -1,8 +1,10 @@
 """A trained policy as a file and a teacher: round trip, mismatch errors, runs taught by one."""
 
 import json
+import shutil
 from pathlib import Path
 
+import gymnasium as gym
 import jax
 import numpy as np
 import pytest
@@ -105,3 +107,41 @@ def test_the_shipped_generalist_is_a_policy_that_acts_on_every_test_triplet():
         env = MiniStackEnv(triplet=triplet)
         result = evaluate(env, lambda o: teacher(batch_obs(o)).mode()[0], 1, show_progress=False)
         assert result.episodes == 1
+
+
+def test_a_policy_acts_in_the_environments_units_and_in_its_own_on_request(trained_run, tmp_path):
+    import flax.serialization
+
+    assert json.loads((trained_run / "action_bounds.json").read_text()) == {"low": [-1.0] * 4, "high": [1.0] * 4}
+    # A run on an environment whose arm moves in [-2, 2] records those bounds, as this copy does.
+    wide = gym.wrappers.RescaleAction(MiniStackEnv(triplet="4"), np.float32([-2] * 4 + [0]), np.float32([2] * 4 + [1]))
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    (run / "action_bounds.json").write_text(json.dumps({"low": [-2.0] * 4, "high": [2.0] * 4}))
+    policy, in_env = load_policy(run), load_policy(run, env=wide)
+    obs = {k: v[0] for k, v in _observations(1).items()}
+    own = policy.act(obs, units="normalised")
+    np.testing.assert_allclose(policy.act(obs), in_env.act(obs), atol=1e-6)  # the env's units, with env or without
+    np.testing.assert_allclose(policy.act(obs), np.append(2.0 * own[:4], own[4]), atol=1e-6)
+    dist, dist_own = policy.distribution(obs), policy.distribution(obs, units="normalised")
+    np.testing.assert_allclose(dist.mean, 2.0 * dist_own.mean, atol=1e-6)
+    np.testing.assert_allclose(dist.std, 2.0 * dist_own.std, atol=1e-6)
+    np.testing.assert_allclose(dist.mode(), policy.act(obs), atol=1e-6)
+    np.testing.assert_allclose(policy.controller()(obs)[:4], 2.0 * policy.controller(units="normalised")(obs)[:4],
+                               atol=1e-6)
+    np.testing.assert_allclose(policy(_observations(1)).mean[0], dist_own.mean, atol=1e-6)  # a teacher: [-1, 1]
+    saved = load_policy(policy.save(tmp_path / "wide.policy"))  # the file records the bounds
+    np.testing.assert_allclose(saved.act(obs), policy.act(obs), atol=1e-6)
+    assert saved.digest == load_policy(trained_run).digest  # the bounds change no behaviour in its own units
+    with pytest.raises(PolicyError, match=r"action bounds \[-1\. -1\. -1\. -1\.\] to \[1\. 1\. 1\. 1\.\] are not "
+                                          r"those the policy was trained in, \[-2\. -2\. -2\. -2\.\]"):
+        load_policy(run, env=MiniStackEnv(triplet="4"))
+    with pytest.raises(PolicyError, match=r"units='raw': choose one of \('env', 'normalised'\)"):
+        policy.act(obs, units="raw")
+    # A file of version 1 records no bounds: it acts in [-1, 1], or in the bounds of the env it is loaded with.
+    payload = flax.serialization.msgpack_restore(saved.to_bytes())
+    del payload["action_bounds"]
+    (tmp_path / "v1.policy").write_bytes(flax.serialization.msgpack_serialize({**payload, "version": 1}))
+    assert POLICY_VERSION == 2 and load_policy(tmp_path / "v1.policy").action_bounds is None
+    np.testing.assert_allclose(load_policy(tmp_path / "v1.policy").act(obs), own, atol=1e-6)
+    np.testing.assert_allclose(load_policy(tmp_path / "v1.policy", env=wide).act(obs), policy.act(obs), atol=1e-6)

@@ -68,6 +68,33 @@ def test_teacher_needs_privileged_state_and_says_so():
         make_teacher("ministack", "mastery", "1")(batch_obs(obs))
 
 
+class _Wanders:
+    """A ministack teacher whose arm mean is ``reach`` in dimension 2 from step ``at`` of an episode."""
+
+    def __init__(self, reach: float, at: int = 0):
+        self.reach, self.at = reach, at
+
+    def __call__(self, obs):
+        n = len(obs["proprio"])
+        mean = np.zeros((n, 4), np.float32)
+        mean[self.at:, 2] = self.reach  # a batch of one step, or an episode's steps in order
+        return ActionDistribution(mean, np.full((n, 4), 0.2, np.float32), np.zeros((n, 2), np.float32))
+
+
+def test_a_teacher_out_of_its_units_is_refused_before_an_episode_is_stored_naming_the_dimension():
+    env = MiniStackEnv(triplet="4", episode_steps=6)
+    obs, _ = env.reset(seed=0)
+    check_teacher(_Wanders(1.0), env, obs)  # the bounds themselves are the policy's
+    with pytest.raises(ValueError, match=r"mean action is 5 in dimension 2 at the first observation, outside \[-1, "
+                                         r"1\]: a teacher speaks in the policy's units"):
+        check_teacher(_Wanders(5.0), env, obs)
+    student = lambda o: (np.zeros(5, np.float32), _Wanders(0.0)(batch_obs(o)))  # noqa: E731
+    with pytest.raises(ValueError, match="mean action is -1.5 in dimension 2 at step 3 of an episode"):
+        rollout(env, student, _Wanders(-1.5, at=3), seed=0)  # the teacher relabels the student's episode
+    with pytest.raises(ValueError, match="std must be positive in every dimension; dimension 1 has std 0"):
+        ActionDistribution(np.zeros((1, 4)), np.float32([[0.1, 0.0, 0.1, 0.1]]), np.zeros((1, 2)))
+
+
 def test_check_teacher_rejects_a_mismatched_action_space():
     env = MiniStackEnv()
     obs, _ = env.reset(seed=0)

@@ -1,6 +1,7 @@
 """Actors: run one episode with a policy and return it in the episode-store format,
 with the behaviour distribution and the teacher's distribution stored for every step
-(the teacher is relabelled at insertion, DESIGN.md)."""
+(the teacher is relabelled at insertion, DESIGN.md). A teacher's distribution that leaves
+its units is refused before the episode is returned (``teachers.base.check_teacher_params``)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import numpy as np
 
 from robotime.distributions import ActionDistribution
 from robotime.spaces import batch_obs
-from robotime.teachers.base import Teacher
+from robotime.teachers.base import Teacher, check_teacher_params
 
 Actor = Callable[[dict[str, np.ndarray]], tuple[np.ndarray, ActionDistribution]]
 
@@ -56,6 +57,7 @@ def rollout(env: gym.Env, act: Actor, teacher: Teacher, seed: int,
         teacher_params = behaviour_params
     else:
         teacher_params = teacher({k: v[:-1] for k, v in stacked_obs.items()}).params()
+    check_teacher_params(teacher_params)  # before the episode is stored
     return {
         "obs": stacked_obs,
         "actions": np.stack(actions),

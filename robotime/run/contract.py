@@ -8,7 +8,9 @@ one step before anything is collected, so that no robot time goes into a run tha
   declaration wins (``robotime.spaces.declared``).
 - Observations are a ``Dict`` of arrays; a plain ``Box`` is taken as one key, ``state``.
 - Actions are a ``Box`` of shape ``(n,)``. Without more, all n dimensions are continuous;
-  bounds other than [-1, 1] are rescaled to it (the policy acts in [-1, 1]). An environment
+  bounds other than [-1, 1] are rescaled to it (the policy and the teacher act in [-1, 1];
+  the run records the environment's bounds in ``action_bounds.json``, and a trained policy
+  acts in them: ``robotime.policy``). An environment
   whose last action entry is a gripper's class (0 open, 1 close) says so with an
   ``action_layout`` attribute, ``ActionLayout(arm_dims=n - 1, gripper=True)``, and keeps its
   continuous dimensions in [-1, 1] (robotime's stacking tasks do).
@@ -23,6 +25,8 @@ one step before anything is collected, so that no robot time goes into a run tha
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -33,6 +37,7 @@ from robotime.config import ConfigError, RunConfig
 from robotime.spaces import STATE_KEY, action_layout, continuous_bounds, declared
 
 INFO_KEYS = ("success", "sparse_reward", "shaped_reward")  # what robotime reads of a step's info
+ACTION_BOUNDS = "action_bounds.json"  # in a run directory: the environment's continuous action bounds
 
 
 class StepInfo(gym.Wrapper):
@@ -105,6 +110,36 @@ def critic_support(config: RunConfig, env: gym.Env) -> RunConfig:
         raise ConfigError(f"the critic's support [{v_min:g}, {v_max:g}] (given ends, and ends derived from "
                           f"reward_range {reward_range!r}) is not an interval: set both critic_v_min and critic_v_max")
     return dataclasses.replace(config, critic_v_min=float(v_min), critic_v_max=float(v_max))
+
+
+def action_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+    """The bounds [low, high] of ``env``'s continuous action dimensions, as the environment has
+    them (before ``check_env`` rescales them to [-1, 1])."""
+    n = action_layout(env).arm_dims
+    return continuous_bounds(env) or (-np.ones(n, np.float32), np.ones(n, np.float32))
+
+
+def write_action_bounds(run_dir: str | Path, bounds: tuple[np.ndarray, np.ndarray]) -> None:
+    """Record a run's action bounds in its directory (``ACTION_BOUNDS``), where a policy loaded
+    from it finds them."""
+    path = Path(run_dir) / ACTION_BOUNDS
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"low": np.asarray(bounds[0]).tolist(), "high": np.asarray(bounds[1]).tolist()}))
+    tmp.replace(path)
+
+
+def read_action_bounds(run_dir: str | Path) -> tuple[list[float], list[float]] | None:
+    """The action bounds a run recorded, or None for a run written before runs recorded them."""
+    path = Path(run_dir) / ACTION_BOUNDS
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        return data["low"], data["high"]
+    except (ValueError, KeyError, TypeError) as err:
+        raise ConfigError(f"{path} is not a run's action bounds ({err!r}); write them again as "
+                          '{"low": [...], "high": [...]}, the bounds of the environment\'s continuous action '
+                          "dimensions") from None
 
 
 def _unit_actions(env: gym.Env) -> gym.Env:

@@ -7,6 +7,8 @@ leaves in ``out``:
     online/            every student episode (an episode store), saved as it completes
     normalizer.json    observation statistics: of the teacher data, fixed; in a run without
                        teacher data, of all student episodes so far, refitted after each
+    action_bounds.json the environment's bounds of its continuous action dimensions, which
+                       the run rescales to [-1, 1] and a policy loaded from it acts in
     checkpoint.msgpack learner state at the last checkpoint, with progress.json
     metrics.jsonl      one JSON line per evaluation and per training report
     tb/                the same metrics for TensorBoard
@@ -48,7 +50,8 @@ from robotime.ray_engine import ray_session
 from robotime.run.actors import rollout
 from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
-from robotime.run.contract import check_env, critic_support, episode_limit
+from robotime.run.contract import (ACTION_BOUNDS, action_bounds, check_env, critic_support, episode_limit,
+                                   write_action_bounds)
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
 from robotime.run.parallel import ActorPool, PublishedPolicy
@@ -131,6 +134,7 @@ class Run:
         # A user's environment is checked against the contract (run/contract.py) before anything is collected.
         self.env = check_env(env) if env is not None else make_env(
             config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size, reward="sparse")
+        self.action_bounds = action_bounds(env if env is not None else self.env)  # before check_env rescaled them
         self.eval_env = check_env(eval_env) if eval_env is not None else (self.env if self.custom_env else make_env(
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
         self.config = config = critic_support(config, self.env)  # stored complete: a resume compares numbers
@@ -157,6 +161,8 @@ class Run:
                                   "resume it with the same settings or choose another --out")
         else:
             _write_json(path, self.config.to_dict())
+        if not (self.out / ACTION_BOUNDS).exists():  # a run from before runs recorded them gets them now
+            write_action_bounds(self.out, self.action_bounds)
 
     def _dataset_dir(self) -> Path:
         if self.custom_env or self.custom_teacher:
