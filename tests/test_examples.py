@@ -24,7 +24,7 @@ def _example(name: str) -> ModuleType:
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
-def test_an_example_runs_end_to_end_and_records_its_own_task_and_teacher(name, tmp_path):
+def test_an_example_runs_end_to_end_and_records_its_own_task_and_teacher(name, tmp_path, recwarn):
     # DAgger: the teacher labels the student's own episode, with no critic to compile (R-CRR
     # and MPO on gripper-less actions: tests/test_action_layout.py)
     result = _example(name).run(tmp_path / "run", method="dagger", budget=1, offline_fraction=0.0,
@@ -33,6 +33,8 @@ def test_an_example_runs_end_to_end_and_records_its_own_task_and_teacher(name, t
     assert (result["task"], result["episodes_used"], result["online_episodes"]) == (TASKS[name], 1, 1)
     assert "final_switch_success" not in result  # no gripper class: the mode is the only deterministic policy
     assert len(EpisodeStore(tmp_path / "run" / "online").load_all()) == 1
+    # Gymnasium's MuJoCo tasks give float64 observations; the networks take them as float32, unwarned.
+    assert not [str(w.message) for w in recwarn if "float64" in str(w.message)]
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))

@@ -108,9 +108,15 @@ def make_obs_spec(spec: Mapping[str, Any], keys: Sequence[str] | None = None) ->
     return tuple(fields)
 
 
+def input_dtype(field: ObsField) -> str:
+    """The dtype in which the networks take an observation entry: images as uint8, vectors as
+    float32 whatever the environment's (``run.student.student_view`` casts them)."""
+    return "uint8" if field.is_image else "float32"
+
+
 def dummy_obs(spec: ObsSpec, batch: int = 1) -> dict[str, Array]:
-    """A batch of zero observations matching ``spec`` (for initialisation and tests)."""
-    return {f.key: jnp.zeros((batch,) + f.shape, f.dtype) for f in spec}
+    """A batch of zero observations as the networks take them (for initialisation and tests)."""
+    return {f.key: jnp.zeros((batch,) + f.shape, input_dtype(f)) for f in spec}
 
 
 @dataclass(frozen=True)

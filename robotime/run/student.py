@@ -59,9 +59,13 @@ def build_learner(config: RunConfig, env: gym.Env, keys: Sequence[str]) -> Learn
 def student_view(obs: dict[str, np.ndarray], keys: Sequence[str], normalizer: ObsNormalizer | None,
                  previous_action: str) -> dict[str, np.ndarray]:
     """What the student networks see of batched ``obs``: its keys, vector ones normalised
-    (``normalizer`` None only before the first episode of a run without teacher data), and of
-    ``previous_action`` only the gripper command where ``previous_action`` is "gripper"."""
+    (``normalizer`` None only before the first episode of a run without teacher data) and
+    float32 whatever the environment gives (a Gymnasium MuJoCo task's float64: the networks
+    compute in float32, ``agents.networks.input_dtype``), and of ``previous_action`` only the
+    gripper command where ``previous_action`` is "gripper"."""
     seen = {k: obs[k] for k in keys} if normalizer is None else normalizer(obs, keys)
+    seen = {k: np.asarray(v, np.float32) if np.issubdtype(np.asarray(v).dtype, np.floating) else v
+            for k, v in seen.items()}
     if previous_action == "gripper":
         seen[PREVIOUS_ACTION] = seen[PREVIOUS_ACTION][..., -1:]
     return seen
