@@ -150,10 +150,13 @@ class EvaluationConfig:
     deploy: str = setting("auto", "the deterministic controller deployed, for student and teacher alike: 'mode' "
                                   "(the paper's), 'switch' (the mode arm, the switch gripper rule) or 'auto' (switch "
                                   "with a gripper, else mode)", ("auto", "mode", "switch"))
+    log_every: int = setting(200, "log the training losses (metrics.jsonl, TensorBoard) and check them for NaNs every "
+                                  "this many gradient steps")
 
     def __post_init__(self) -> None:
         check_choices(self)
-        for name in ("eval_every", "offline_eval_every", "eval_episodes_during", "eval_episodes", "checkpoint_every"):
+        for name in ("eval_every", "offline_eval_every", "eval_episodes_during", "eval_episodes", "checkpoint_every",
+                     "log_every"):
             if getattr(self, name) < 1:
                 raise bad(self, name, "must be a positive integer")
 
@@ -197,7 +200,12 @@ BEFORE_FIELD: dict[str, Any] = {
     "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2,
     # changes no training; the results of older runs are upgraded to the controller "auto" deploys
     "deploy": "auto",
+    # changes no training: the loss-logging interval, fixed at 200 before
+    "log_every": 200,
 }
+# Settings that change nothing a run learns or reports (its logging): a stored config written
+# before one existed is read with its BEFORE_FIELD value, not refused.
+BOOKKEEPING = ("log_every",)
 _KIND_WORDS = {int: "an integer", float: "a number", str: "a string", bool: "true or false",
                tuple: "a sequence of layer sizes"}
 
@@ -392,6 +400,7 @@ class RunConfig:
         if unknown:
             raise ConfigError(f"unknown RunConfig settings {unknown} in {source}; known settings: {sorted(SETTINGS)}")
         expected = set(FORMAT_2_SETTINGS) if version < 3 else set(SETTINGS) - set(_omitted_settings(data))
+        flat = {**{k: BEFORE_FIELD[k] for k in BOOKKEEPING if k in expected - set(flat)}, **flat}
         missing = sorted(expected - set(flat))
         if missing:
             raise ConfigError(f"{source} was written by an older robotime and lacks the settings {missing}; today's "

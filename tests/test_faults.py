@@ -137,6 +137,17 @@ def test_a_config_from_an_older_robotime_is_refused_until_upgraded_as_it_ran(fin
         RunConfig.load(run / "config.json")
 
 
+def test_every_stored_config_loads_and_one_without_a_bookkeeping_setting_reads_it_as_it_ran():
+    from robotime.config import BEFORE_FIELD, BOOKKEEPING
+
+    stored = sorted((Path(__file__).parents[1] / "benchmarks" / "results").rglob("config.json"))
+    assert len(stored) > 100 and all(RunConfig.load(path) for path in stored)
+    data = RunConfig(log_every=50).to_dict()
+    assert data["evaluation"]["log_every"] == 50
+    del data["evaluation"]["log_every"]  # written before the setting existed: logging changes no training
+    assert BOOKKEEPING == ("log_every",) and RunConfig.from_dict(data).log_every == BEFORE_FIELD["log_every"] == 200
+
+
 def test_a_setting_for_another_method_is_refused():
     with pytest.raises(ConfigError, match="mpo_epsilon apply to MPO and R-MPO only, and r-crr has no use for them"):
         RunConfig(method="r-crr", mpo_epsilon=0.2)

@@ -103,7 +103,8 @@ def test_budget_split_and_updates_due():
 
 
 def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path):
-    config = tiny(tmp_path, method="r-crr", budget=4, offline_fraction=0.5, updates_per_step=0.05, eval_every=2)
+    config = tiny(tmp_path, method="r-crr", budget=4, offline_fraction=0.5, updates_per_step=0.05, eval_every=2,
+                  log_every=3)
     result = train(config, tmp_path / "run", show_progress=False)
     assert RESULT_KEYS <= set(result)
     assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (4, 2, 2)
@@ -114,6 +115,7 @@ def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in records if r["kind"] == "eval"]
     assert [e["episodes_used"] for e in evals] == [4]  # the end; budget reached before the next eval point
+    assert [r["gradient_steps"] for r in records if r["kind"] == "train"] == [3, 6, 9]  # every log_every steps
     stored = [ep for ep, _ in EpisodeStore(tmp_path / "run" / "online").episodes()]
     logged = [r for r in records if r["kind"] == "episode"]
     assert [r["episodes_used"] for r in logged] == [3, 4]

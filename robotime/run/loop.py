@@ -10,7 +10,8 @@ leaves in ``out``:
     action_bounds.json the environment's bounds of its continuous action dimensions, which
                        the run rescales to [-1, 1] and a policy loaded from it acts in
     checkpoint.msgpack learner state at the last checkpoint, with progress.json
-    metrics.jsonl      one JSON line per evaluation and per training report
+    metrics.jsonl      one JSON line per evaluation and per training report (every
+                       ``log_every`` gradient steps: the losses, also in tb/)
     tb/                the same metrics for TensorBoard
     result.json        the final result
 
@@ -64,7 +65,6 @@ from robotime.teachers.registry import make_teacher, teacher_key, teacher_versio
 
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
-REPORT_EVERY = 200  # gradient steps between training reports (metrics.jsonl) and divergence checks
 
 
 def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
@@ -455,7 +455,7 @@ class Run:
                 s.state, metrics = s.learner.update_many(s.state, jax.tree.map(lambda *x: np.stack(x), *batches),
                                                          jnp.stack(keys))
             s.progress.gradient_steps += k
-            if s.progress.gradient_steps // REPORT_EVERY > step // REPORT_EVERY:
+            if s.progress.gradient_steps // c.log_every > step // c.log_every:  # a training report is due
                 metrics = jax.device_get(metrics)
                 self._stop_if_diverged(s, metrics)
                 self._warn_if_support_clips(s, metrics)
@@ -511,7 +511,7 @@ class Run:
         s.recorder.event({"kind": "diverged", "gradient_steps": step, "non_finite": bad})
         raise TrainingDiverged(
             f"training diverged: {', '.join(bad)} not finite (NaN or inf) at gradient step {step} (checked every "
-            f"{REPORT_EVERY} steps and before each checkpoint); the run stopped. "
+            f"{self.config.log_every} steps, log_every, and before each checkpoint); the run stopped. "
             f"Its episodes are kept, and {self.out / CHECKPOINT} holds the last good learner state (step {last}); "
             "the losses before it are in metrics.jsonl. Lower the learning rates or check the rewards and "
             "observations for infinities, then train into a new --out")
