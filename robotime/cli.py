@@ -8,6 +8,7 @@ import errno
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -464,9 +465,31 @@ def _headless_gl() -> None:
         os.environ["MUJOCO_GL"] = "egl"
 
 
+PACKAGE = Path(__file__).resolve().parent
+
+
+def _one_line(command: str, show: Callable) -> Callable:
+    """``warnings.showwarning`` that prints robotime's own warnings (an option the method
+    ignores, a critic support too narrow) as one line on stderr, as its errors are; others as
+    ``show`` does."""
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, (UserWarning, RuntimeWarning)) and Path(filename).resolve().is_relative_to(PACKAGE):
+            print(f"robotime {command}: warning: {message}", file=sys.stderr, flush=True)
+        else:
+            show(message, category, filename, lineno, file, line)
+
+    return showwarning
+
+
 def main(argv: list[str] | None = None) -> int:
     _headless_gl()
     args = build_parser().parse_args(argv)
+    with warnings.catch_warnings():  # restores the warnings' display when the command ends
+        warnings.showwarning = _one_line(args.command, warnings.showwarning)
+        return _run_command(args)
+
+
+def _run_command(args: argparse.Namespace) -> int:
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError, TrainingDiverged, WorkerDied) as err:  # ConfigError, StoreError: ValueErrors

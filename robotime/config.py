@@ -22,16 +22,16 @@ import difflib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from robotime.agents.learner import LearnerConfig
 from robotime.agents.methods import METHODS, Method, get_method
-from robotime.settings import ConfigError, bad, check_choices, setting, setting_fields
+from robotime.settings import ConfigError, IgnoredSetting, bad, check_choices, setting, setting_fields
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
 CONFIG_FORMAT = 3  # 1: flat, before files carried a "format"; 2: flat; 3: one object per part
 
-__all__ = ["ConfigError", "RunConfig", "TrainingDiverged", "SETTINGS", "BEFORE_FIELD"]
+__all__ = ["ConfigError", "IgnoredSetting", "RunConfig", "TrainingDiverged", "SETTINGS", "BEFORE_FIELD"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -171,6 +171,24 @@ SETTING_FIELDS: dict[str, dataclasses.Field] = {path[-1]: f for path, f in _FIEL
 _METHOD_PARTS: dict[tuple[str, ...], tuple[str, Any]] = {
     ("learner", "critic"): ("the methods with a critic", lambda m: m.needs_critic),
     ("learner", "mpo"): ("MPO and R-MPO", lambda m: m.kl_constrained),
+}
+_ONLINE = ("the methods with student episodes ({which})", lambda c, m: not m.offline_only)
+# The settings of the other parts that only some methods use: what uses them, and whether a
+# run's method (of the run's config) does. A run warns of each such setting given a value of
+# its own that its method ignores (``RunConfig.ignored_settings``), and runs on; ``{which}``
+# becomes the methods that use it.
+_METHOD_SETTINGS: dict[str, tuple[str, Callable[[Any, Method], bool]]] = {
+    "offline_updates": ("the methods with an offline phase ({which})", lambda c, m: m.trains_offline_updates),
+    "offline_eval_every": ("an offline phase ({which}) or a warm-up (warmup_updates)",
+                           lambda c, m: m.trains_offline_updates or c.warmup_updates > 0),
+    "offline_batch_fraction": ("the methods whose batches mix teacher and student episodes ({which})",
+                               lambda c, m: m.data == "D+B"),
+    "eta": ("the methods whose weights have a fixed temperature ({which})",
+            lambda c, m: m.needs_critic and not m.kl_constrained and m.schedule is None),
+    "num_samples": ("the methods that sample a prior or an advantage baseline ({which})",
+                    lambda c, m: m.prior != "behaviour_actions" or m.weight == "advantage"),
+    **{name: _ONLINE for name in ("updates_per_step", "eval_every", "checkpoint_every", "actors", "publish_every",
+                                  "max_update_lag")},
 }
 
 # The settings of format 2 (flat config.json files).
@@ -339,6 +357,18 @@ class RunConfig:
                 changed = [f.name for f in dataclasses.fields(given) if getattr(given, f.name) != getattr(default, f.name)]
                 raise ConfigError(f"RunConfig: {', '.join(changed)} apply to {users} only, and {c.method} has no "
                                   f"use for them: leave them unset")
+
+    def ignored_settings(self) -> dict[str, str]:
+        """The settings given a value other than their default that this run's method ignores,
+        each with the one line that says so (a run warns with it, ``IgnoredSetting``)."""
+        method, out = self.method_row(), {}
+        for name, (users, uses) in _METHOD_SETTINGS.items():
+            value = getattr(self, name)
+            if value != SETTING_FIELDS[name].default and not uses(self, method):
+                which = [n for n, m in METHODS.items() if uses(self, m)]
+                out[name] = (f"RunConfig.{name}={value!r} is ignored: it applies to "
+                             f"{users.format(which=', '.join(which))}, not {self.method}")
+        return out
 
     def method_row(self) -> Method:
         """The method-table row with this run's beta, gripper_beta, eta and batch fraction."""

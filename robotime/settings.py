@@ -19,6 +19,10 @@ class ConfigError(ValueError):
     """A configuration that cannot work; the message names the setting and the fix."""
 
 
+class IgnoredSetting(UserWarning):
+    """A setting given a value that the run's method has no use for: the run goes on without it."""
+
+
 def setting(default: Any, doc: str, choices: Sequence[Any] | None = None) -> Any:
     """A dataclass field with its default, its one-line documentation and, for a setting
     that takes one of a few values, those values."""

@@ -92,6 +92,19 @@ def _load_policy(path: str) -> str:
     return _error(lambda: load_policy(path))
 
 
+def _cli_warning(*argv: str) -> str:
+    """The warning line of a command whose run is stopped as soon as it starts (nothing trained)."""
+    from unittest import mock
+
+    from robotime.run.loop import Run
+
+    err = io.StringIO()
+    with mock.patch.object(Run, "run", side_effect=ValueError("stopped before anything is collected")), \
+            contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        assert main(list(argv)) == 2
+    return next(line for line in err.getvalue().splitlines() if ": warning: " in line)
+
+
 class _Teacher:
     """A user's teacher of ``_Env``'s five continuous dimensions, its mean and std as given."""
 
@@ -155,6 +168,7 @@ CASES: dict[str, Callable[[], str]] = {
     "api-actors-own-env": lambda: _error(lambda: train(RunConfig(actors=2), "run", env=_env())),
     "api-teacher-bounds": lambda: _teach(_Teacher([0.0, 0.0, 5.0, 0.0, 0.0], [0.1] * 5)),
     "api-teacher-std": lambda: _teach(_Teacher([0.0] * 5, [0.1, 0.0, 0.1, 0.1, 0.1])),
+    "cli-option-ignored": lambda: _cli_warning("train", "--method", "r-crr", "--offline-updates", "5000", "--out", "r"),
     "api-load-policy-missing": lambda: _load_policy("nowhere"),
     "api-load-policy-garbage": lambda: (Path("bad.policy").write_bytes(b"garbage"), _load_policy("bad.policy"))[1],
     "file-store-missing": lambda: _store("nowhere"),

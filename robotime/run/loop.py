@@ -40,7 +40,7 @@ from tensorboardX import SummaryWriter
 
 from robotime.agents.learner import Learner, LearnerState
 from robotime.agents.methods import Method
-from robotime.config import ConfigError, RunConfig, TrainingDiverged
+from robotime.config import ConfigError, IgnoredSetting, RunConfig, TrainingDiverged
 from robotime.data.episodes import EpisodeStore, episode_success
 from robotime.data.normalization import ObsNormalizer
 from robotime.data.replay import MixedSampler, Replay
@@ -124,6 +124,8 @@ class Run:
         self.config, self.out, self.show_progress = config, Path(out), show_progress
         self.task_name, self.ray_address = task_name, ray_address
         self.method: Method = config.method_row()
+        for message in config.ignored_settings().values():  # one line each, and the run goes on
+            warnings.warn(message, IgnoredSetting, stacklevel=3)
         self.custom_env = env is not None
         self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
         if config.actors and (self.custom_env or self.custom_teacher):
