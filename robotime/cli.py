@@ -37,7 +37,7 @@ def _layer_sizes(text: str) -> tuple[int, ...]:
 def _add_task_args(p: argparse.ArgumentParser, triplet_all: bool = False) -> None:
     p.add_argument("--task", default="ministack", help="task name (default: ministack)")
     p.add_argument("--triplet", default="1", help="object triplet: 1-5, train, heldout" + (", or all" if triplet_all else ""))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' resets (default 0)")
 
 
 def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | None = None, gripper: str = "argmax"):
@@ -347,6 +347,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from robotime.agents.methods import METHODS
     from robotime.gripper import GRIPPER_RULES
 
     parser = argparse.ArgumentParser(prog="robotime", description=__doc__)
@@ -362,9 +363,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="teacher, BC, CRR and R-CRR on ministack triplet 1 with the generalist teacher: "
                                            "a table and a plot")
-    p.add_argument("--out", default="runs/demo")
-    p.add_argument("--budget", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="runs/demo", help="directory of the demo's runs, table and plot")
+    p.add_argument("--budget", type=int, default=200, help="episodes of robot time of each run")
+    p.add_argument("--seed", type=int, default=0, help="seed of the runs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_demo)
 
@@ -372,8 +373,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep", required=True, help="the swept setting: any of the settings below but the method, the "
                                                   "seed and layer sizes")
     p.add_argument("--values", nargs="+", required=True, help="the swept values")
-    p.add_argument("--methods", nargs="+", required=True)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--methods", nargs="+", required=True, help=f"the methods, of {', '.join(sorted(METHODS))}")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="the seeds of each point (default 0 1 2)")
     p.add_argument("--workers", type=int, default=1, help="runs in parallel (processes, or a local Ray's CPUs)")
     p.add_argument("--ray", action="store_true", help="run the points as Ray tasks on a local Ray that robotime "
                                                       "starts (the same directories and results)")
@@ -392,7 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--states", type=int, default=40, help="states taken from the run's stored episodes")
     p.add_argument("--candidates", type=int, default=8, help="actions per state, from the method's prior")
     p.add_argument("--rollouts", type=int, default=4, help="rollouts per candidate")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the states and rollouts")
     p.add_argument("--out", help="output directory (default: RUN/audit)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_audit)
@@ -411,7 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("teacher-eval", help="success rate of a teacher per triplet, with 95 %% CIs")
     _add_task_args(p, triplet_all=True)
     p.add_argument("--teacher", required=True, help=TEACHER_HELP)
-    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--episodes", type=int, default=100, help="episodes per triplet")
     p.add_argument("--sampled", action="store_true", help="act with sampled actions instead of the mode")
     p.add_argument("--gripper", choices=GRIPPER_RULES, default="switch",
                    help="the gripper rule of the deterministic controller: switch (the deployed controller's, "
@@ -428,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="store directory")
     p.add_argument("--obs-mode", default="state", choices=["state", "vision"],
                    help="vision also stores the two cameras (and the teacher's privileged state)")
-    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--image-size", type=int, default=64, help="camera images are this many pixels square (vision)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
 
@@ -454,7 +455,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="save an image of each camera")
     _add_task_args(p)
     p.add_argument("--size", type=int, default=320, help="camera resolution in pixels")
-    p.add_argument("--out", default="frames.png")
+    p.add_argument("--out", default="frames.png", help="the image to write")
     p.set_defaults(func=_render)
     return parser
 

@@ -160,3 +160,17 @@ def test_train_help_shows_every_run_setting_once_in_its_group_with_its_documenta
                 text[start:end], (title, name)
             if name != "teacher":
                 assert " ".join(setting_doc(name).split()[:6]) in flat, name
+
+
+def test_every_option_of_train_and_study_is_explained_and_a_settings_by_its_own_documentation():
+    from robotime.cli import TEACHER_HELP, build_parser
+    from robotime.config import SETTINGS, setting_doc
+
+    commands = build_parser()._subparsers._group_actions[0].choices
+    for command in ("train", "study"):
+        options = {a.dest: a for a in commands[command]._actions if a.option_strings and a.dest != "help"}
+        assert all(a.help for a in options.values()), [d for d, a in options.items() if not a.help]
+        settings = [name for name in SETTINGS if name in options]
+        assert len(settings) == len(SETTINGS) - (2 if command == "study" else 0)  # study sweeps method and seed
+        for name in settings:
+            assert options[name].help.startswith(TEACHER_HELP if name == "teacher" else setting_doc(name)), name
