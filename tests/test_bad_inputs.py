@@ -93,13 +93,13 @@ def _load_policy(path: str) -> str:
 
 
 def _cli_warning(*argv: str) -> str:
-    """The warning line of a command whose run is stopped as soon as it starts (nothing trained)."""
+    """The warning line of a command whose run is stopped as soon as it starts (nothing collected)."""
     from unittest import mock
 
     from robotime.run.loop import Run
 
     err = io.StringIO()
-    with mock.patch.object(Run, "run", side_effect=ValueError("stopped before anything is collected")), \
+    with mock.patch.object(Run, "_check_before_collecting", side_effect=ValueError("stopped before collecting")), \
             contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         assert main(list(argv)) == 2
     return next(line for line in err.getvalue().splitlines() if ": warning: " in line)

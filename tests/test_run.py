@@ -59,22 +59,33 @@ def test_bad_configs_name_the_field(kwargs, field):
         RunConfig(**kwargs)
 
 
-def test_an_option_the_method_ignores_is_warned_about_in_one_line_and_the_run_goes_on(tmp_path, recwarn):
+def test_an_option_the_method_ignores_is_warned_about_in_one_line_and_the_run_goes_on(tmp_path, recwarn, monkeypatch):
     from robotime.config import IgnoredSetting
 
+    class Started(Exception):
+        pass
+
+    def stop(run: Run) -> None:
+        raise Started
+
+    def started(run: Run) -> None:  # the warnings come as the run starts: stop it there
+        monkeypatch.setattr(Run, "_check_before_collecting", stop)
+        with pytest.raises(Started):
+            run.run()
+
     with pytest.warns(IgnoredSetting) as warned:
-        Run(tiny(tmp_path, method="r-crr", offline_updates=5000, offline_eval_every=20_000), tmp_path / "a",
-            show_progress=False)
+        started(Run(tiny(tmp_path, method="r-crr", offline_updates=5000, offline_eval_every=20_000), tmp_path / "a",
+                    show_progress=False))
     assert sorted(str(w.message) for w in warned) == [
         "RunConfig.offline_eval_every=20000 is ignored: it applies to an offline phase (bc, crr, awac) or a warm-up "
         "(warmup_updates), not r-crr",
         "RunConfig.offline_updates=5000 is ignored: it applies to the methods with an offline phase (bc, crr, awac), "
         "not r-crr"]
     recwarn.clear()
-    Run(tiny(tmp_path, method="r-crr", offline_eval_every=20_000, warmup_updates=10), tmp_path / "b",
-        show_progress=False)  # a warm-up evaluates every offline_eval_every steps
-    Run(RunConfig(method="bc", offline_fraction=1.0, offline_updates=5000, dataset_cache=str(tmp_path / "datasets")),
-        tmp_path / "c", show_progress=False)
+    started(Run(tiny(tmp_path, method="r-crr", offline_eval_every=20_000, warmup_updates=10), tmp_path / "b",
+                show_progress=False))  # a warm-up evaluates every offline_eval_every steps
+    started(Run(RunConfig(method="bc", offline_fraction=1.0, offline_updates=5000,
+                          dataset_cache=str(tmp_path / "datasets")), tmp_path / "c", show_progress=False))
     RunConfig.load(tmp_path / "a" / "config.json")  # a stored config that sets one is read as it is
     assert not [w for w in recwarn if issubclass(w.category, IgnoredSetting)]
     assert RunConfig(method="bc", offline_fraction=1.0, eta=2.0, eval_every=3).ignored_settings().keys() == {

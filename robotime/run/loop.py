@@ -124,8 +124,6 @@ class Run:
         self.config, self.out, self.show_progress = config, Path(out), show_progress
         self.task_name, self.ray_address = task_name, ray_address
         self.method: Method = config.method_row()
-        for message in config.ignored_settings().values():  # one line each, and the run goes on
-            warnings.warn(message, IgnoredSetting, stacklevel=3)
         self.custom_env = env is not None
         self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
         if config.actors and (self.custom_env or self.custom_teacher):
@@ -237,6 +235,8 @@ class Run:
         """The run's phases in order; each resumes from what its directory holds."""
         if (self.out / RESULT).exists():
             return json.loads((self.out / RESULT).read_text())
+        for message in self.config.ignored_settings().values():  # one line each, and the run goes on
+            warnings.warn(message, IgnoredSetting, stacklevel=3)
         start = time.time()
         spec, limit = self._check_before_collecting()
         s = self._open(spec, limit, self._teacher_episodes(spec), start)
