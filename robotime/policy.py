@@ -123,11 +123,13 @@ class Policy:
         return dist[0] if single else dist
 
     def _env_units(self, units: str) -> bool:
-        """Whether ``units`` asks for the environment's units (and a check that it is one of ``UNITS``)."""
+        """Whether ``units`` asks for the environment's units where they are not the policy's own
+        (and a check that it is one of ``UNITS``)."""
         if units not in UNITS:
             raise PolicyError(f"units={units!r}: choose one of {UNITS} (the environment's action bounds, or the "
                               "policy's [-1, 1])")
-        return units == "env" and self.action_bounds is not None
+        bounds = self.action_bounds
+        return units == "env" and bounds is not None and not (np.all(bounds[0] == -1.0) and np.all(bounds[1] == 1.0))
 
     def distribution(self, obs: Mapping[str, Any], units: str = "env") -> ActionDistribution:
         """The action distribution at one observation or a batch (leading axis kept as given),
