@@ -59,6 +59,39 @@ def test_bad_configs_name_the_field(kwargs, field):
         RunConfig(**kwargs)
 
 
+def test_an_option_the_method_ignores_is_warned_about_in_one_line_and_the_run_goes_on(tmp_path, recwarn, monkeypatch):
+    from robotime.config import IgnoredSetting
+
+    class Started(Exception):
+        pass
+
+    def stop(run: Run) -> None:
+        raise Started
+
+    def started(run: Run) -> None:  # the warnings come as the run starts: stop it there
+        monkeypatch.setattr(Run, "_check_before_collecting", stop)
+        with pytest.raises(Started):
+            run.run()
+
+    with pytest.warns(IgnoredSetting) as warned:
+        started(Run(tiny(tmp_path, method="r-crr", offline_updates=5000, offline_eval_every=20_000), tmp_path / "a",
+                    show_progress=False))
+    assert sorted(str(w.message) for w in warned) == [
+        "RunConfig.offline_eval_every=20000 is ignored: it applies to an offline phase (bc, crr, awac) or a warm-up "
+        "(warmup_updates), not r-crr",
+        "RunConfig.offline_updates=5000 is ignored: it applies to the methods with an offline phase (bc, crr, awac), "
+        "not r-crr"]
+    recwarn.clear()
+    started(Run(tiny(tmp_path, method="r-crr", offline_eval_every=20_000, warmup_updates=10), tmp_path / "b",
+                show_progress=False))  # a warm-up evaluates every offline_eval_every steps
+    started(Run(RunConfig(method="bc", offline_fraction=1.0, offline_updates=5000,
+                          dataset_cache=str(tmp_path / "datasets")), tmp_path / "c", show_progress=False))
+    RunConfig.load(tmp_path / "a" / "config.json")  # a stored config that sets one is read as it is
+    assert not [w for w in recwarn if issubclass(w.category, IgnoredSetting)]
+    assert RunConfig(method="bc", offline_fraction=1.0, eta=2.0, eval_every=3).ignored_settings().keys() == {
+        "eta", "eval_every"}
+
+
 def test_names_are_checked_where_a_run_is_built(tmp_path):
     from robotime.run.names import check_names
 
@@ -103,7 +136,8 @@ def test_budget_split_and_updates_due():
 
 
 def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path):
-    config = tiny(tmp_path, method="r-crr", budget=4, offline_fraction=0.5, updates_per_step=0.05, eval_every=2)
+    config = tiny(tmp_path, method="r-crr", budget=4, offline_fraction=0.5, updates_per_step=0.05, eval_every=2,
+                  log_every=3)
     result = train(config, tmp_path / "run", show_progress=False)
     assert RESULT_KEYS <= set(result)
     assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (4, 2, 2)
@@ -114,6 +148,7 @@ def test_an_online_run_spends_exactly_its_budget_and_writes_its_results(tmp_path
     records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     evals = [r for r in records if r["kind"] == "eval"]
     assert [e["episodes_used"] for e in evals] == [4]  # the end; budget reached before the next eval point
+    assert [r["gradient_steps"] for r in records if r["kind"] == "train"] == [3, 6, 9]  # every log_every steps
     stored = [ep for ep, _ in EpisodeStore(tmp_path / "run" / "online").episodes()]
     logged = [r for r in records if r["kind"] == "episode"]
     assert [r["episodes_used"] for r in logged] == [3, 4]

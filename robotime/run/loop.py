@@ -7,8 +7,11 @@ leaves in ``out``:
     online/            every student episode (an episode store), saved as it completes
     normalizer.json    observation statistics: of the teacher data, fixed; in a run without
                        teacher data, of all student episodes so far, refitted after each
+    action_bounds.json the environment's bounds of its continuous action dimensions, which
+                       the run rescales to [-1, 1] and a policy loaded from it acts in
     checkpoint.msgpack learner state at the last checkpoint, with progress.json
-    metrics.jsonl      one JSON line per evaluation and per training report
+    metrics.jsonl      one JSON line per evaluation and per training report (every
+                       ``log_every`` gradient steps: the losses, also in tb/)
     tb/                the same metrics for TensorBoard
     result.json        the final result
 
@@ -37,7 +40,7 @@ from tensorboardX import SummaryWriter
 
 from robotime.agents.learner import Learner, LearnerState
 from robotime.agents.methods import Method
-from robotime.config import ConfigError, RunConfig, TrainingDiverged
+from robotime.config import ConfigError, IgnoredSetting, RunConfig, TrainingDiverged
 from robotime.data.episodes import EpisodeStore, episode_success
 from robotime.data.normalization import ObsNormalizer
 from robotime.data.replay import MixedSampler, Replay
@@ -48,7 +51,8 @@ from robotime.ray_engine import ray_session
 from robotime.run.actors import rollout
 from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
-from robotime.run.contract import check_env, critic_support, episode_limit
+from robotime.run.contract import (ACTION_BOUNDS, action_bounds, check_env, critic_support, episode_limit,
+                                   write_action_bounds)
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
 from robotime.run.parallel import ActorPool, PublishedPolicy
@@ -61,7 +65,6 @@ from robotime.teachers.registry import make_teacher, teacher_key, teacher_versio
 
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
-REPORT_EVERY = 200  # gradient steps between training reports (metrics.jsonl) and divergence checks
 
 
 def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
@@ -131,6 +134,7 @@ class Run:
         # A user's environment is checked against the contract (run/contract.py) before anything is collected.
         self.env = check_env(env) if env is not None else make_env(
             config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size, reward="sparse")
+        self.action_bounds = action_bounds(env if env is not None else self.env)  # before check_env rescaled them
         self.eval_env = check_env(eval_env) if eval_env is not None else (self.env if self.custom_env else make_env(
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
         self.config = config = critic_support(config, self.env)  # stored complete: a resume compares numbers
@@ -157,6 +161,8 @@ class Run:
                                   "resume it with the same settings or choose another --out")
         else:
             _write_json(path, self.config.to_dict())
+        if not (self.out / ACTION_BOUNDS).exists():  # a run from before runs recorded them gets them now
+            write_action_bounds(self.out, self.action_bounds)
 
     def teacher_data_dir(self) -> Path:
         """Where this run's teacher episodes (data D) are stored: under its own directory
@@ -247,6 +253,8 @@ class Run:
         """The run's phases in order; each resumes from what its directory holds."""
         if (self.out / RESULT).exists():
             return json.loads((self.out / RESULT).read_text())
+        for message in self.config.ignored_settings().values():  # one line each, and the run goes on
+            warnings.warn(message, IgnoredSetting, stacklevel=3)
         start = time.time()
         spec, limit = self._check_before_collecting()
         s = self._open(spec, limit, self._teacher_episodes(spec), start)
@@ -473,7 +481,7 @@ class Run:
                 s.state, metrics = s.learner.update_many(s.state, jax.tree.map(lambda *x: np.stack(x), *batches),
                                                          jnp.stack(keys))
             s.progress.gradient_steps += k
-            if s.progress.gradient_steps // REPORT_EVERY > step // REPORT_EVERY:
+            if s.progress.gradient_steps // c.log_every > step // c.log_every:  # a training report is due
                 metrics = jax.device_get(metrics)
                 self._stop_if_diverged(s, metrics)
                 self._warn_if_support_clips(s, metrics)
@@ -529,7 +537,7 @@ class Run:
         s.recorder.event({"kind": "diverged", "gradient_steps": step, "non_finite": bad})
         raise TrainingDiverged(
             f"training diverged: {', '.join(bad)} not finite (NaN or inf) at gradient step {step} (checked every "
-            f"{REPORT_EVERY} steps and before each checkpoint); the run stopped. "
+            f"{self.config.log_every} steps, log_every, and before each checkpoint); the run stopped. "
             f"Its episodes are kept, and {self.out / CHECKPOINT} holds the last good learner state (step {last}); "
             "the losses before it are in metrics.jsonl. Lower the learning rates or check the rewards and "
             "observations for infinities, then train into a new --out")
