@@ -238,15 +238,18 @@ def _train(args: argparse.Namespace) -> int:
 
 def result_line(result: dict, out: str) -> str:
     """A run's result in one line: the deployed controller's success beside the teacher's
-    under it, then the other ways the same student acts."""
+    under it, then the other ways the same student acts; the run's wall time and, where it
+    was paced (``control_hz``), the robot time of its budget."""
     r, (lo, hi) = result, result["success_ci95"]
+    robot = f", robot time {r['robot_seconds']:.1f} s" if "robot_seconds" in r else ""
     others = ", ".join(f"{name} {100 * r[f'final_{name}_success']:.1f} vs {100 * r[f'teacher_{name}_success']:.1f} %"
                        for name in ("mode", "switch") if name != r["deployed"] and f"final_{name}_success" in r)
     others += ("; " if others else "") + f"sampled {100 * r['final_sampled_success']:.1f} %"
     return (f"{r['method']}: success {100 * r['final_success']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f}) "
             f"vs teacher {100 * r['teacher_success']:.1f} %, both by the {r['deployed']} controller ({others}); "
             f"{result['episodes_used']} episodes ({result['offline_episodes']} teacher, {result['online_episodes']} "
-            f"student), {result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s; results in {out}")
+            f"student), {result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s{robot}; results in "
+            f"{out}")
 
 
 def _study(args: argparse.Namespace) -> int:

@@ -3,7 +3,7 @@
 The parts are plain frozen dataclasses, each owning its settings, their defaults and
 their checks: ``RunSpec`` (what is run: task, teacher, method, budget, split, seed),
 ``TrainingConfig`` (how the learner is fed), ``LearnerConfig`` with its ``network``,
-``critic`` and ``mpo`` parts (robotime.agents), ``ActingConfig`` (actors while learning)
+``critic`` and ``mpo`` parts (robotime.agents), ``ActingConfig`` (a robot's pace, actors while learning)
 and ``EvaluationConfig`` (evaluation and bookkeeping). A setting's name is unique across
 the parts, so the parts read as one flat set of names: ``RunConfig(budget=300, beta=0.5)``,
 ``config.budget``, ``robotime train --budget 300``, ``study --sweep beta`` and the flat
@@ -120,8 +120,17 @@ class TrainingConfig:
 
 @dataclass(frozen=True)
 class ActingConfig:
-    """Student episodes from actors while the learner trains (robotime/run/parallel.py)."""
+    """How episodes are acted: at a robot's pace, and by actors while the learner trains.
 
+    ``control_hz`` paces the budget's episodes, teacher and student, in the run's process and in
+    its actors (run/pace.py); evaluation episodes are not robot time spent from the budget and
+    run unpaced.
+    """
+
+    control_hz: float | None = setting(
+        None, "the budget's episodes (teacher and student) step at this control rate, each step taking at least "
+              "1/hz s of wall clock as a robot's would, and the result states their robot time (robot_seconds); "
+              "evaluation runs unpaced. None: as fast as the simulator")
     actors: int = setting(0, "student episodes come from this many Ray actors while the learner trains; 0: the "
                              "serial loop, an episode and then the gradient steps it is owed")
     publish_every: int = setting(100, "with actors, the learner publishes its policy every this many gradient "
@@ -135,6 +144,8 @@ class ActingConfig:
         for name in ("actors", "max_update_lag"):
             if getattr(self, name) < 0:
                 raise bad(self, name, "must be 0 or a positive integer")
+        if self.control_hz is not None and not self.control_hz > 0:
+            raise bad(self, "control_hz", "must be a positive number, or None for none")
 
 
 @dataclass(frozen=True)
@@ -195,6 +206,7 @@ BEFORE_FIELD: dict[str, Any] = {
     "mpo_init_alpha_gripper": 10.0, "mpo_dual_lr": 1e-2,
     # settings of format 3 that are new mechanisms, off before
     "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2, "teacher_proposals": False,
+    "control_hz": None,
     # changes no training; the results of older runs are upgraded to the controller "auto" deploys
     "deploy": "auto",
 }

@@ -10,7 +10,12 @@ leaves in ``out``:
     checkpoint.msgpack learner state at the last checkpoint, with progress.json
     metrics.jsonl      one JSON line per evaluation and per training report
     tb/                the same metrics for TensorBoard
-    result.json        the final result
+    result.json        the final result; with ``control_hz``, ``robot_seconds`` too: the robot
+                       time of the budget's episodes, their steps times the control period
+
+With ``control_hz`` the run collects (teacher and student episodes) through ``run.pace.Paced``,
+each step taking the period a robot would; evaluation is not the budget's robot time and runs
+unpaced.
 
 A run killed at any point resumes from ``out``: the student episodes on disk are the
 episodes used (none counted twice, none lost), the learner restarts from its last
@@ -51,6 +56,7 @@ from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_s
 from robotime.run.contract import check_env, critic_support, episode_limit
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
+from robotime.run.pace import Paced
 from robotime.run.parallel import ActorPool, PublishedPolicy
 from robotime.run.results import CONTROLLERS, RESULT_FORMAT, controller_fields, deployed_controller, redeploy, upgrade_result
 from robotime.run.student import ProposalController, build_learner, student_actor, student_keys, student_view
@@ -62,6 +68,7 @@ from robotime.teachers.registry import make_teacher, teacher_key, teacher_versio
 CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
 REPORT_EVERY = 200  # gradient steps between training reports (metrics.jsonl) and divergence checks
+OVERRUN_WARNING = 0.1  # share of paced steps slower than their period that earns a warning
 
 
 def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
@@ -134,6 +141,8 @@ class Run:
         self.eval_env = check_env(eval_env) if eval_env is not None else (self.env if self.custom_env else make_env(
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
         self.config = config = critic_support(config, self.env)  # stored complete: a resume compares numbers
+        # What the budget's episodes are collected on: the env at a robot's pace where one is set.
+        self.collect_env = Paced(self.env, config.control_hz) if config.control_hz else self.env
         self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
         self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
         if config.student_previous_action == "gripper" and not action_layout(self.env).gripper:
@@ -253,6 +262,7 @@ class Run:
             self._online_phase(s)
             self._checkpoint(s)
         s.recorder.event({"kind": "trained", "gradient_steps": s.progress.gradient_steps, "episodes_used": s.used})
+        self._warn_if_pace_overran()
         return self._final_evaluation(s)
 
     # -- the phases ------------------------------------------------------------------
@@ -271,7 +281,7 @@ class Run:
         c = self.config
         if not c.n_offline:
             return []
-        store = collect_into_store(EpisodeStore(self._dataset_dir(), spec), self.env, self.teacher,
+        store = collect_into_store(EpisodeStore(self._dataset_dir(), spec), self.collect_env, self.teacher,
                                    c.n_offline, c.seed, self.show_progress)
         # The first n_offline slots: a store shared by concurrent runs may hold one more.
         return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
@@ -333,7 +343,7 @@ class Run:
         while len(s.online_eps) < c.n_online:
             slot = s.online_store.begin_episode({"policy": "student"})
             actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(_online_key(c.seed, slot)))
-            ep = rollout(self.env, actor, self.teacher, seed=_online_seed(c.seed, slot))
+            ep = rollout(self.collect_env, actor, self.teacher, seed=_online_seed(c.seed, slot))
             self._keep_student_episode(s, ep, slot, s.progress.gradient_steps, slot)
             self._train_until(s, self._owed(s))
             self._after_student_episode(s)
@@ -438,6 +448,9 @@ class Run:
             "gradient_steps": s.progress.gradient_steps, "updates_per_step": c.updates_per_step,
             "wall_seconds": s.recorder.wall_seconds(),
         }
+        if c.control_hz:  # from the steps, whatever the simulator's speed and wherever the episodes were acted
+            steps = sum(len(e["actions"]) for e in s.offline_eps + online_eps)
+            result["robot_seconds"] = steps / c.control_hz
         _write_json(self.out / RESULT, result)
         s.recorder.event({"kind": "end", **result})
         s.recorder.close()
@@ -514,6 +527,16 @@ class Run:
                           f"[{c.critic_v_min:g}, {c.critic_v_max:g}] at gradient step {s.progress.gradient_steps} and "
                           "is clipped to its ends: widen it (--critic-v-min, --critic-v-max) to hold the returns of "
                           "this task's rewards at this discount", RuntimeWarning, stacklevel=2)
+
+    def _warn_if_pace_overran(self) -> None:
+        """A warning when more than ``OVERRUN_WARNING`` of the steps this process paced took longer
+        than their period: the simulator is slower than the control rate, so the run's wall time
+        exceeds its robot time (the actors' steps are not counted here)."""
+        env = self.collect_env
+        if isinstance(env, Paced) and env.steps and env.overruns > OVERRUN_WARNING * env.steps:
+            warnings.warn(f"{env.overruns} of {env.steps} paced steps took longer than their period of "
+                          f"{1000 * env.period:.3g} ms at control_hz={env.hz:g}: the simulator is slower than this "
+                          "control rate, and the run's wall time exceeds its robot time", RuntimeWarning, stacklevel=2)
 
     def _stop_if_diverged(self, s: _Session, metrics: dict[str, Any]) -> None:
         """Stop the run, keeping the last checkpoint (every one written was checked here

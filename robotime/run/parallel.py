@@ -14,6 +14,7 @@ the episode arrives.
   replaced; the episode it had in flight never arrives and is not counted (its seed is not
   used again), so a new one is started in its place. A learner killed at any point takes its
   local Ray and actors with it, and the resumed run starts again from the stored episodes.
+- **Pace.** With ``control_hz`` each actor's simulator steps at that rate (run/pace.py).
 
 ``EpisodeActor`` is what the learner needs of an actor; ``SimulatorActor`` is one for the
 built-in tasks, and a real robot's client could implement the same method.
@@ -34,6 +35,7 @@ from robotime.processes import WorkerDied
 from robotime.run.actors import rollout
 from robotime.run.collect import OBS_MODE_OF_DATA
 from robotime.run.contract import critic_support
+from robotime.run.pace import Paced
 from robotime.run.student import build_learner, student_actor, student_keys, student_view
 from robotime.tasks.registry import make_env
 from robotime.teachers.registry import make_teacher
@@ -71,6 +73,8 @@ class SimulatorActor:
         self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
         self.learner = build_learner(config, self.env, self.keys)
         self.previous_action = config.student_previous_action
+        if config.control_hz:
+            self.env = Paced(self.env, config.control_hz)
 
     def episode(self, policy: PublishedPolicy, seed: int, key: int) -> dict:
         view = functools.partial(student_view, keys=self.keys, normalizer=policy.normalizer,
