@@ -124,7 +124,8 @@ class ActingConfig:
 
     ``control_hz`` paces the budget's episodes, teacher and student, in the run's process and in
     its actors (run/pace.py); evaluation episodes are not robot time spent from the budget and
-    run unpaced.
+    run unpaced. ``episode_timeout`` is the time an actor's episode may take once the actor is
+    ready; past it the actor counts as hung and is replaced like a dead one (run/parallel.py).
     """
 
     control_hz: float | None = setting(
@@ -133,6 +134,10 @@ class ActingConfig:
               "evaluation runs unpaced. None: as fast as the simulator")
     actors: int = setting(0, "student episodes come from this many Ray actors while the learner trains; 0: the "
                              "serial loop, an episode and then the gradient steps it is owed")
+    episode_timeout: float | None = setting(
+        None, "with actors, an episode that has not come back this many seconds after it started on a ready actor "
+              "is a hung robot's: the actor is killed and replaced, the episode neither stored nor counted; choose "
+              "it longer than any healthy episode. None: no timeout")
     publish_every: int = setting(100, "with actors, the learner publishes its policy every this many gradient "
                                       "steps; an actor starts each episode with the newest")
     max_update_lag: int = setting(1000, "with actors, no new episode starts while the learner owes more than this "
@@ -144,8 +149,9 @@ class ActingConfig:
         for name in ("actors", "max_update_lag"):
             if getattr(self, name) < 0:
                 raise bad(self, name, "must be 0 or a positive integer")
-        if self.control_hz is not None and not self.control_hz > 0:
-            raise bad(self, "control_hz", "must be a positive number, or None for none")
+        for name in ("control_hz", "episode_timeout"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise bad(self, name, "must be a positive number, or None for none")
 
 
 @dataclass(frozen=True)
@@ -206,7 +212,7 @@ BEFORE_FIELD: dict[str, Any] = {
     "mpo_init_alpha_gripper": 10.0, "mpo_dual_lr": 1e-2,
     # settings of format 3 that are new mechanisms, off before
     "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2, "teacher_proposals": False,
-    "control_hz": None,
+    "control_hz": None, "episode_timeout": None,
     # changes no training; the results of older runs are upgraded to the controller "auto" deploys
     "deploy": "auto",
 }

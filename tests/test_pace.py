@@ -64,11 +64,13 @@ def test_a_step_slower_than_its_period_is_not_slowed_further_and_is_counted(monk
     assert env.robot_seconds == pytest.approx(5 / 1000.0)  # the period's, not the simulator's time
 
 
-def test_a_control_rate_is_positive_or_none():
-    assert RunConfig().control_hz is None
-    with pytest.raises(ConfigError, match="control_hz=0.0: must be a positive number"):
-        RunConfig(control_hz=0)
-    assert build_parser().parse_args(["train", "--out", "x", "--control-hz", "10"]).control_hz == 10.0
+def test_a_control_rate_and_an_episode_timeout_are_positive_or_none():
+    assert RunConfig().control_hz is None and RunConfig().episode_timeout is None
+    for name in ("control_hz", "episode_timeout"):
+        with pytest.raises(ConfigError, match=f"{name}=0.0: must be a positive number"):
+            RunConfig(**{name: 0})
+    args = build_parser().parse_args(["train", "--out", "x", "--control-hz", "10", "--episode-timeout", "300"])
+    assert (args.control_hz, args.episode_timeout) == (10.0, 300.0)
     with pytest.raises(ValueError, match="positive"):
         Paced(Instant(), 0)
 

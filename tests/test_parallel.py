@@ -12,7 +12,9 @@ import pytest
 
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
-from robotime.run.loop import train
+from robotime.run import parallel
+from robotime.run.loop import _online_seed, train
+from robotime.run.parallel import SimulatorActor
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1, method="r-crr", offline_fraction=0.5, updates_per_step=0.2,
@@ -79,6 +81,45 @@ def test_an_actor_killed_mid_run_is_replaced_and_its_episode_is_not_counted(tmp_
     lost = [e["index"] for e in events if e["kind"] == "actor_died"]
     assert len(lost) == 1
     assert lost[0] not in [m["index"] for _, m in stored(out)]  # the cut-off episode is nowhere in the store
+
+
+def hanging_on(seed: int) -> type:
+    """A ``SimulatorActor`` whose episode from reset ``seed`` never comes back: a hung robot.
+    Ray sends the actor's class to its worker process; one made inside a function travels by
+    value (cloudpickle), so the fault reaches the worker, where a monkeypatch of this process's
+    functions would not."""
+
+    class HangingActor(SimulatorActor):
+        def episode(self, policy, episode_seed, key):
+            if episode_seed == seed:
+                time.sleep(3600)
+            return SimulatorActor.episode(self, policy, episode_seed, key)
+
+    return HangingActor
+
+
+@pytest.mark.filterwarnings("ignore:.*paced steps took longer:RuntimeWarning")  # 2000 Hz outpaces the simulator
+def test_an_actor_whose_episode_hangs_is_replaced_and_its_episode_neither_stored_nor_counted(
+        tmp_path, local_ray, monkeypatch):
+    hung_index, hz = 1, 2000.0
+    monkeypatch.setattr(parallel, "SimulatorActor", hanging_on(_online_seed(0, hung_index)))
+    out = tmp_path / "run"
+    # 30 s: several times a healthy episode here (its first includes compiling the policy), also
+    # with the learner and the other engineers' work on the same two cores.
+    result = train(config(tmp_path, budget=8, actors=2, episode_timeout=30.0, control_hz=hz), out,
+                   show_progress=False)
+
+    assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (8, 4, 4)
+    store = EpisodeStore(out / "online")
+    assert len(store) == 4 and not store.partial_episodes()
+    events = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [e["index"] for e in events if e["kind"] == "actor_hung"] == [hung_index]
+    assert not [e for e in events if e["kind"] == "actor_died"]
+    indices = [m["index"] for _, m in stored(out)]
+    assert hung_index not in indices and sorted(indices) == [0, 2, 3, 4]  # its reset seed not used again
+    teacher = EpisodeStore(next((tmp_path / "datasets").glob("ministack-*"))).load_all()[:4]
+    steps = sum(len(e["actions"]) for e, _ in teacher + stored(out))
+    assert result["robot_seconds"] == pytest.approx(steps / hz)  # the actors' episodes count, the hung one not
 
 
 def test_actors_refuse_a_users_own_environment(tmp_path):

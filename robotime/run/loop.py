@@ -376,9 +376,9 @@ class Run:
                         self._train_until(s, min(self._owed(s), s.progress.gradient_steps + c.publish_every))
                         policy = publish()
                     for arrival in pool.arrivals(wait=not behind):
-                        if arrival.episode is None:
-                            s.recorder.event({"kind": "actor_died", "index": arrival.index,
-                                              "gradient_steps": s.progress.gradient_steps})
+                        if arrival.episode is None:  # lost with its actor; its index is not started again
+                            s.recorder.event({"kind": "actor_hung" if arrival.hung else "actor_died",
+                                              "index": arrival.index, "gradient_steps": s.progress.gradient_steps})
                             continue
                         slot = s.online_store.begin_episode({"policy": "student"})
                         self._keep_student_episode(s, arrival.episode, slot, arrival.policy_steps, arrival.index)
