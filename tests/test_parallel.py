@@ -4,10 +4,12 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 
 import numpy as np
+import psutil
 import pytest
 
 from robotime.config import ConfigError, RunConfig
@@ -120,6 +122,52 @@ def test_an_actor_whose_episode_hangs_is_replaced_and_its_episode_neither_stored
     teacher = EpisodeStore(next((tmp_path / "datasets").glob("ministack-*"))).load_all()[:4]
     steps = sum(len(e["actions"]) for e, _ in teacher + stored(out))
     assert result["robot_seconds"] == pytest.approx(steps / hz)  # the actors' episodes count, the hung one not
+
+
+def _running(process: psutil.Process) -> bool:
+    try:
+        return process.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def test_a_learner_killed_mid_run_resumes_from_its_stored_episodes_with_the_fleet_rebuilt(tmp_path):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "robotime.cli", "train", "--method", "r-crr", "--budget", "8", "--offline-fraction",
+           "0.5", "--actors", "1", "--hidden", "32,32", "--batch-size", "16", "--num-samples", "4",
+           "--updates-per-step", "0.2", "--publish-every", "10", "--eval-episodes", "2", "--eval-episodes-during", "1",
+           "--checkpoint-every", "1", "--dataset-cache", str(tmp_path / "datasets"), "--out", str(run), "--quiet"]
+    learner = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    fleet: dict[int, psutil.Process] = {}  # the learner's local Ray and its actor, as seen while it ran
+    names: set[str] = set()
+    deadline = time.time() + 480
+    while not list((run / "online").glob("episode_*.npz")) and time.time() < deadline and learner.poll() is None:
+        try:
+            for process in psutil.Process(learner.pid).children(recursive=True):
+                fleet[process.pid] = process
+                names.add(" ".join(process.cmdline()))
+        except psutil.Error:  # a process that ended meanwhile
+            pass
+        time.sleep(0.1)
+    learner.send_signal(signal.SIGKILL)  # the driver, after its first stored student episode
+    learner.wait()
+    kept = {p.name: p.read_bytes() for p in (run / "online").glob("episode_*.npz")}
+    assert kept and not (run / "result.json").exists(), "the learner was not killed mid-run"
+    assert any("SimulatorActor" in name for name in names), names
+    _, alive = psutil.wait_procs(list(fleet.values()), timeout=60)
+    alive = [p for p in alive if _running(p)]  # a zombie whose new parent has not reaped it yet is gone
+    assert not alive, f"the killed learner's fleet outlived it: {alive}"
+
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-4000:]
+    result = json.loads((run / "result.json").read_text())
+    assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (8, 4, 4)
+    episodes = stored(run)
+    assert len(episodes) == 4 and not EpisodeStore(run / "online").partial_episodes()
+    assert len({m["seed"] for _, m in episodes}) == 4 and len({m["index"] for _, m in episodes}) == 4
+    assert all((run / "online" / name).read_bytes() == data for name, data in kept.items())  # kept as stored
+    starts = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if '"start"' in line]
+    assert len(starts) == 2 and starts[1]["online_episodes"] == len(kept)  # resumed from the stored episodes
 
 
 def test_actors_refuse_a_users_own_environment(tmp_path):
