@@ -3,6 +3,8 @@
 import json
 import os
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -11,8 +13,9 @@ import pytest
 
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
-from robotime.run.loop import train
-from robotime.run.parallel import ActorPool
+from robotime.run import parallel
+from robotime.run.loop import _online_seed, train
+from robotime.run.parallel import ActorPool, SimulatorActor
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1, method="r-crr", offline_fraction=0.5, updates_per_step=0.2,
@@ -118,6 +121,91 @@ def test_an_actor_killed_mid_episode_is_replaced_and_a_new_episode_takes_the_pla
     episodes = stored(out)
     assert sorted(m["index"] for _, m in episodes) == [0, 1, 2, 4]  # CUT's seed is not used again
     assert all(e["actions"].shape == (100, 5) for e, _ in episodes)  # each one whole
+
+
+def hanging_on(seed: int) -> type:
+    """A ``SimulatorActor`` whose episode from reset ``seed`` never comes back: a hung robot.
+    Ray sends the actor's class to its worker process; one made inside a function travels by
+    value (cloudpickle), so the fault reaches the worker, where a monkeypatch of this process's
+    functions would not."""
+
+    class HangingActor(SimulatorActor):
+        def episode(self, policy, episode_seed, key):
+            if episode_seed == seed:
+                time.sleep(3600)
+            return SimulatorActor.episode(self, policy, episode_seed, key)
+
+    return HangingActor
+
+
+@pytest.mark.filterwarnings("ignore:.*paced steps took longer:RuntimeWarning")  # 2000 Hz outpaces the simulator
+def test_an_actor_whose_episode_hangs_is_replaced_and_its_episode_neither_stored_nor_counted(
+        tmp_path, local_ray, monkeypatch):
+    hung_index, hz = 1, 2000.0
+    monkeypatch.setattr(parallel, "SimulatorActor", hanging_on(_online_seed(0, hung_index)))
+    out = tmp_path / "run"
+    # 30 s: several times a healthy episode here (its first includes compiling the policy), also
+    # with the learner and the other engineers' work on the same two cores.
+    result = train(config(tmp_path, budget=8, actors=2, episode_timeout=30.0, control_hz=hz), out,
+                   show_progress=False)
+
+    assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (8, 4, 4)
+    store = EpisodeStore(out / "online")
+    assert len(store) == 4 and not store.partial_episodes()
+    events = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [e["index"] for e in events if e["kind"] == "actor_hung"] == [hung_index]
+    assert not [e for e in events if e["kind"] == "actor_died"]
+    indices = [m["index"] for _, m in stored(out)]
+    assert hung_index not in indices and sorted(indices) == [0, 2, 3, 4]  # its reset seed not used again
+    teacher = EpisodeStore(next((tmp_path / "datasets").glob("ministack-*"))).load_all()[:4]
+    steps = sum(len(e["actions"]) for e, _ in teacher + stored(out))
+    assert result["robot_seconds"] == pytest.approx(steps / hz)  # the actors' episodes count, the hung one not
+
+
+def _running(process: psutil.Process) -> bool:
+    try:
+        return process.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def test_a_learner_killed_mid_run_resumes_from_its_stored_episodes_with_the_fleet_rebuilt(tmp_path):
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "robotime.cli", "train", "--method", "r-crr", "--budget", "8", "--offline-fraction",
+           "0.5", "--actors", "1", "--hidden", "32,32", "--batch-size", "16", "--num-samples", "4",
+           "--updates-per-step", "0.2", "--publish-every", "10", "--eval-episodes", "2", "--eval-episodes-during", "1",
+           "--checkpoint-every", "1", "--dataset-cache", str(tmp_path / "datasets"), "--out", str(run), "--quiet"]
+    learner = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    fleet: dict[int, psutil.Process] = {}  # the learner's local Ray and its actor, as seen while it ran
+    names: set[str] = set()
+    deadline = time.time() + 480
+    while not list((run / "online").glob("episode_*.npz")) and time.time() < deadline and learner.poll() is None:
+        try:
+            for process in psutil.Process(learner.pid).children(recursive=True):
+                fleet[process.pid] = process
+                names.add(" ".join(process.cmdline()))
+        except psutil.Error:  # a process that ended meanwhile
+            pass
+        time.sleep(0.1)
+    learner.send_signal(signal.SIGKILL)  # the driver, after its first stored student episode
+    learner.wait()
+    kept = {p.name: p.read_bytes() for p in (run / "online").glob("episode_*.npz")}
+    assert kept and not (run / "result.json").exists(), "the learner was not killed mid-run"
+    assert any("SimulatorActor" in name for name in names), names
+    _, alive = psutil.wait_procs(list(fleet.values()), timeout=60)
+    alive = [p for p in alive if _running(p)]  # a zombie whose new parent has not reaped it yet is gone
+    assert not alive, f"the killed learner's fleet outlived it: {alive}"
+
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-4000:]
+    result = json.loads((run / "result.json").read_text())
+    assert (result["episodes_used"], result["offline_episodes"], result["online_episodes"]) == (8, 4, 4)
+    episodes = stored(run)
+    assert len(episodes) == 4 and not EpisodeStore(run / "online").partial_episodes()
+    assert len({m["seed"] for _, m in episodes}) == 4 and len({m["index"] for _, m in episodes}) == 4
+    assert all((run / "online" / name).read_bytes() == data for name, data in kept.items())  # kept as stored
+    starts = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if '"start"' in line]
+    assert len(starts) == 2 and starts[1]["online_episodes"] == len(kept)  # resumed from the stored episodes
 
 
 def test_actors_refuse_a_users_own_environment(tmp_path):
