@@ -140,8 +140,10 @@ def test_a_config_from_an_older_robotime_is_refused_until_upgraded_as_it_ran(fin
 def test_every_stored_config_loads_and_one_without_a_bookkeeping_setting_reads_it_as_it_ran():
     from robotime.config import BEFORE_FIELD, BOOKKEEPING
 
-    stored = sorted((Path(__file__).parents[1] / "benchmarks" / "results").rglob("config.json"))
-    assert len(stored) > 100 and all(RunConfig.load(path) for path in stored)
+    root = Path(__file__).parents[1]
+    stored = sorted(path for tree in ("benchmarks/results", "research/results") for path in (root / tree).rglob(
+        "config.json"))
+    assert len(stored) > 200 and all(RunConfig.load(path) for path in stored)
     data = RunConfig(log_every=50).to_dict()
     assert data["evaluation"]["log_every"] == 50
     del data["evaluation"]["log_every"]  # written before the setting existed: logging changes no training
