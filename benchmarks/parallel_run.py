@@ -35,9 +35,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from robotime.config import RunConfig  # noqa: E402
 from robotime.data.episodes import EpisodeStore  # noqa: E402
 from robotime.data.replay import MixedSampler, Replay  # noqa: E402
-from robotime.run.loop import load_trained, train  # noqa: E402
+from robotime.run.loop import train  # noqa: E402
 from robotime.run.parallel import PublishedPolicy, SimulatorActor  # noqa: E402
 from robotime.run.student import student_view  # noqa: E402
+from robotime.run.trained import load_trained  # noqa: E402
 
 
 def trained_seconds(run: Path) -> float:

@@ -157,7 +157,7 @@ def _import_minari(args: argparse.Namespace) -> int:
     import warnings
 
     from robotime.data.minari_io import import_minari, minari_spec
-    from robotime.run.loop import store_name_of_spec
+    from robotime.run.datasets import store_name_of_spec
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=UserWarning, module="minari")
@@ -307,7 +307,7 @@ def _audit(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from robotime.run.loop import add_switch_evaluation
+    from robotime.run.trained import add_switch_evaluation
 
     for run in args.runs:
         r = add_switch_evaluation(run)

@@ -9,7 +9,7 @@ import pytest
 from robotime.cli import main
 from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
-from robotime.run.loop import dataset_dir
+from robotime.run.datasets import dataset_dir
 from robotime.study import audit
 from robotime.study.audit import StateNotRestored, restore
 from robotime.tasks.ministack.env import MiniStackEnv

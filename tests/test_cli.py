@@ -192,7 +192,8 @@ def test_collect_resumes_to_the_requested_count_and_exports(tmp_path):
 
 def test_a_minari_dataset_imports_back_as_the_teacher_data_a_run_trains_on(tmp_path, capsys):
     from robotime.config import RunConfig
-    from robotime.run.loop import dataset_dir, train
+    from robotime.run.datasets import dataset_dir
+    from robotime.run.loop import train
 
     store_dir = tmp_path / "d"
     assert main(["collect", "--triplet", "5", "--teacher", "generalization", "--out", str(store_dir),

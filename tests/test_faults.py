@@ -302,7 +302,7 @@ def _disk_full_on(monkeypatch, target: Callable[[str], bool], after: int) -> Non
 
 @pytest.mark.parametrize("while_writing", ["a student episode", "a checkpoint"])
 def test_a_full_disk_stops_the_run_and_it_resumes_once_there_is_space(tmp_path, monkeypatch, while_writing):
-    from robotime.run.loop import load_trained
+    from robotime.run.trained import load_trained
 
     config = RunConfig(**{**TINY, "budget": 8}, dataset_cache=str(tmp_path / "datasets"))
     run = tmp_path / "run"

@@ -9,7 +9,7 @@ from robotime.distributions import ActionDistribution
 from robotime.gripper import DeterministicController, switch_step
 from robotime.policy import load_policy
 from robotime.run.evaluate import evaluate
-from robotime.run.loop import add_switch_evaluation
+from robotime.run.trained import add_switch_evaluation
 from robotime.study.report import load_result
 from robotime.tasks.registry import make_env
 from tiny_runs import tiny_run

@@ -15,7 +15,8 @@ from robotime.cli import build_parser, result_line
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.run import pace
-from robotime.run.loop import Run, dataset_dir
+from robotime.run.datasets import dataset_dir
+from robotime.run.loop import Run
 from robotime.run.pace import Paced
 from robotime.run.parallel import SimulatorActor
 

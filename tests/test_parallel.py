@@ -14,8 +14,9 @@ import pytest
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.run import parallel
-from robotime.run.loop import _online_seed, train
+from robotime.run.loop import train
 from robotime.run.parallel import ActorPool, SimulatorActor
+from robotime.run.seeds import online_seed
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1, method="r-crr", offline_fraction=0.5, updates_per_step=0.2,
@@ -142,7 +143,7 @@ def hanging_on(seed: int) -> type:
 def test_an_actor_whose_episode_hangs_is_replaced_and_its_episode_neither_stored_nor_counted(
         tmp_path, local_ray, monkeypatch):
     hung_index, hz = 1, 2000.0
-    monkeypatch.setattr(parallel, "SimulatorActor", hanging_on(_online_seed(0, hung_index)))
+    monkeypatch.setattr(parallel, "SimulatorActor", hanging_on(online_seed(0, hung_index)))
     out = tmp_path / "run"
     # 30 s: several times a healthy episode here (its first includes compiling the policy), also
     # with the learner and the other engineers' work on the same two cores.

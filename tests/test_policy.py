@@ -12,8 +12,10 @@ import pytest
 from robotime.cli import main
 from robotime.config import ConfigError, RunConfig
 from robotime.policy import POLICY_VERSION, PolicyError, load_policy
-from robotime.run.loop import dataset_name, load_trained, train
+from robotime.run.datasets import dataset_name
+from robotime.run.loop import train
 from robotime.run.names import check_names
+from robotime.run.trained import load_trained
 from robotime.tasks.ministack.env import MiniStackEnv
 from robotime.spaces import batch_obs
 from robotime.teachers.registry import GENERALIST_FILE, make_teacher, teacher_version

@@ -16,7 +16,8 @@ from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.distributions import ActionLayout
 from robotime.run.budget import updates_due
-from robotime.run.loop import Run, load_trained, train
+from robotime.run.loop import Run, train
+from robotime.run.trained import load_trained
 
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1)
@@ -244,7 +245,7 @@ def test_offline_methods_share_the_cached_dataset(tmp_path):
 
 
 def test_budgets_share_one_growing_store_and_a_store_named_by_its_size_is_taken_over(tmp_path):
-    from robotime.run.loop import dataset_dir
+    from robotime.run.datasets import dataset_dir
 
     small = tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2)
     store_dir = dataset_dir(small)

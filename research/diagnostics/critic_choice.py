@@ -25,8 +25,8 @@ import numpy as np
 from robotime.distributions import ActionDistribution
 from robotime.gripper import DeterministicController
 from robotime.run.evaluate import eval_seed, episode_outcome
-from robotime.run.loop import load_trained
 from robotime.run.student import student_view
+from robotime.run.trained import load_trained
 from robotime.spaces import batch_obs
 
 

@@ -35,8 +35,8 @@ from robotime.agents.networks import expected_q
 from robotime.distributions import ActionDistribution, gripper_probs, mode
 from robotime.run.actors import rollout
 from robotime.run.evaluate import episode_outcome, eval_seed
-from robotime.run.loop import load_trained
 from robotime.run.student import student_view
+from robotime.run.trained import load_trained
 
 WAIT_STEPS = 20
 

@@ -28,8 +28,9 @@ import numpy as np
 from robotime.agents.networks import sample_actions
 from robotime.distributions import ARM_DIMS, mode
 from robotime.run.evaluate import evaluate
-from robotime.run.loop import CHECKPOINT, load_trained
+from robotime.run.loop import CHECKPOINT
 from robotime.run.student import student_view
+from robotime.run.trained import load_trained
 from robotime.spaces import batch_obs
 
 VARIANTS = {  # name: (sample the arm, sample the gripper)

@@ -133,8 +133,8 @@ def critic_credit(run_dir: Path, teacher: scripted.ScriptedTeacher, episodes: in
     import jax.numpy as jnp
 
     from robotime.agents.networks import expected_q
-    from robotime.run.loop import load_trained
     from robotime.run.student import student_view
+    from robotime.run.trained import load_trained
 
     run, learner, state = load_trained(run_dir)
     q_of = jax.jit(lambda obs, actions: expected_q(learner.critic.apply(state.critic_params, obs, actions),

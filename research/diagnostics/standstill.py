@@ -66,8 +66,8 @@ from robotime.data.episodes import EpisodeStore
 from robotime.distributions import ARM_DIMS, ActionDistribution, gripper_probs, mode
 from robotime.run.actors import rollout
 from robotime.run.evaluate import eval_seed
-from robotime.run.loop import load_trained
 from robotime.run.student import student_view
+from robotime.run.trained import load_trained
 from robotime.spaces import batch_obs
 from robotime.teachers.base import Teacher
 

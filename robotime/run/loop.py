@@ -23,6 +23,10 @@ unpaced.
 A run killed at any point resumes from ``out``: the student episodes on disk are the
 episodes used (none counted twice, none lost), the learner restarts from its last
 checkpoint and the gradient steps due are recomputed from the environment steps.
+
+The rooms beside it: where the teacher data is cached (``run.datasets``), the seeds of the
+student episodes (``run.seeds``), the metrics files (``run.recorder``), and a finished run
+loaded to act or evaluated again (``run.trained``).
 """
 
 from __future__ import annotations
@@ -30,7 +34,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import re
 import time
 import warnings
 from dataclasses import dataclass
@@ -58,11 +61,14 @@ from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
 from robotime.run.contract import (ACTION_BOUNDS, action_bounds, check_env, critic_support, episode_limit,
                                    write_action_bounds)
+from robotime.run.datasets import dataset_dir
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
 from robotime.run.pace import Paced
 from robotime.run.parallel import ActorPool, PublishedPolicy
-from robotime.run.results import CONTROLLERS, RESULT_FORMAT, controller_fields, deployed_controller, redeploy, upgrade_result
+from robotime.run.recorder import Recorder
+from robotime.run.results import CONTROLLERS, controller_fields, deployed_controller
+from robotime.run.seeds import online_key, online_seed
 from robotime.run.student import ProposalController, build_learner, student_actor, student_keys, student_view
 from robotime.spaces import action_layout, batch_obs
 from robotime.tasks.registry import make_env
@@ -84,7 +90,7 @@ def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
     return bad
 
 
-def _write_json(path: Path, data: Any) -> None:
+def write_json(path: Path, data: Any) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(data, indent=2))
     os.replace(tmp, path)
@@ -109,7 +115,7 @@ class _Session:
     online: Replay  # the student replay B
     online_store: EpisodeStore
     running_stats: bool  # the normaliser follows the student episodes (no teacher data)
-    recorder: "_Recorder"
+    recorder: Recorder
     next_index: int  # the index (reset seed) of the next student episode to start
     bar: Any = None
     task: Any = None
@@ -169,7 +175,7 @@ class Run:
                 raise ConfigError(f"{self.out} holds another run (fields differ, stored vs given: {diff}); "
                                   "resume it with the same settings or choose another --out")
         else:
-            _write_json(path, self.config.to_dict())
+            write_json(path, self.config.to_dict())
         if not (self.out / ACTION_BOUNDS).exists():  # a run from before runs recorded them gets them now
             write_action_bounds(self.out, self.action_bounds)
 
@@ -254,7 +260,7 @@ class Run:
                           show_progress=self.show_progress)
         if cache is not None:
             cache.parent.mkdir(parents=True, exist_ok=True)
-            _write_json(cache, result.as_dict())
+            write_json(cache, result.as_dict())
         return result
 
     # -- the run ---------------------------------------------------------------------
@@ -319,7 +325,7 @@ class Run:
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
         learner = self._learner()
         state, progress = self._restore(learner)
-        recorder = _Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
+        recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
                         "gradient_steps": progress.gradient_steps})
         # Past every stored episode's index (a serial run's are its slots), so no reset seed is used twice.
@@ -353,8 +359,8 @@ class Run:
             return self._online_phase_with_actors(s)
         while len(s.online_eps) < c.n_online:
             slot = s.online_store.begin_episode({"policy": "student"})
-            actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(_online_key(c.seed, slot)))
-            ep = rollout(self.collect_env, actor, self.teacher, seed=_online_seed(c.seed, slot))
+            actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(online_key(c.seed, slot)))
+            ep = rollout(self.collect_env, actor, self.teacher, seed=online_seed(c.seed, slot))
             self._keep_student_episode(s, ep, slot, s.progress.gradient_steps, slot)
             self._train_until(s, self._owed(s))
             self._after_student_episode(s)
@@ -380,7 +386,7 @@ class Run:
                     while (pool.idle and len(s.online_eps) + pool.in_flight < c.n_online
                            and self._owed(s) - s.progress.gradient_steps <= c.max_update_lag):
                         i = s.next_index
-                        pool.start(*policy, i, _online_seed(c.seed, i), _online_key(c.seed, i))
+                        pool.start(*policy, i, online_seed(c.seed, i), online_key(c.seed, i))
                         s.next_index += 1
                     behind = self._owed(s) > s.progress.gradient_steps
                     if behind:
@@ -406,7 +412,7 @@ class Run:
         """Store a student episode in the slot it began and give it to the replay; ``policy_steps``:
         the gradient steps of the policy that acted, ``index``: the episode's reset seed's index."""
         c = self.config
-        s.online_store.append(ep, {"policy": "student", "seed": _online_seed(c.seed, index), "index": index,
+        s.online_store.append(ep, {"policy": "student", "seed": online_seed(c.seed, index), "index": index,
                                    "success": episode_success(ep), "gradient_steps": policy_steps}, slot=slot)
         s.online_eps.append(ep)
         s.online.add_episode(ep)
@@ -462,7 +468,7 @@ class Run:
         if c.control_hz:  # from the steps, whatever the simulator's speed and wherever the episodes were acted
             steps = sum(len(e["actions"]) for e in s.offline_eps + online_eps)
             result["robot_seconds"] = steps / c.control_hz
-        _write_json(self.out / RESULT, result)
+        write_json(self.out / RESULT, result)
         s.recorder.event({"kind": "end", **result})
         s.recorder.close()
         return result
@@ -574,7 +580,7 @@ class Run:
         tmp = self.out / (CHECKPOINT + ".tmp")
         tmp.write_bytes(s.learner.state_to_bytes(s.state))
         os.replace(tmp, self.out / CHECKPOINT)
-        _write_json(self.out / PROGRESS, s.progress.__dict__)
+        write_json(self.out / PROGRESS, s.progress.__dict__)
 
     def _restore(self, learner: Learner) -> tuple[LearnerState, _Progress]:
         path = self.out / CHECKPOINT
@@ -590,136 +596,6 @@ class Run:
             raise ConfigError(f"{path} and {self.out / PROGRESS} disagree on the gradient steps; delete both to "
                               "restart the learner (collected episodes are kept)")
         return state, progress
-
-
-def load_trained(out: str | Path, teacher: Teacher | None = None,
-                 env: gym.Env | None = None) -> tuple[Run, Learner, LearnerState]:
-    """A finished (or checkpointed) run directory, ready to act: the run with its
-    normaliser, its learner and the learner state of its last checkpoint. A run trained
-    on an environment or from a teacher of one's own (``train(..., env=..., teacher=...)``)
-    needs them again."""
-    out = Path(out)
-    absent = [n for n in ("config.json", CHECKPOINT, "normalizer.json") if not (out / n).exists()]
-    if absent:
-        raise ConfigError(f"{out} is not a trained run directory (it lacks {absent}): give a run that "
-                          "'robotime train' has checkpointed")
-    run = Run(RunConfig.load(out / "config.json"), out, env=env, teacher=teacher, show_progress=False)
-    learner = run._learner()
-    state = learner.state_from_bytes((out / CHECKPOINT).read_bytes())
-    run.normalizer = ObsNormalizer.load(out / "normalizer.json")
-    return run, learner, state
-
-
-def add_switch_evaluation(out: str | Path, teacher: Teacher | None = None,
-                          env: gym.Env | None = None) -> dict[str, Any]:
-    """A finished run's ``result.json`` in today's format (run/results.py), with the switch
-    controller evaluated where the run has a gripper and was made before the switch rule
-    existed (its student and teacher, on the run's evaluation seeds) and then deployed as
-    the run's ``deploy`` says; a result that has all this is returned as it is."""
-    path = Path(out) / RESULT
-    if not path.exists():
-        raise ConfigError(f"{out} has no {RESULT}: only a finished run can be evaluated again")
-    stored = json.loads(path.read_text())
-    if stored.get("result_format", 1) >= RESULT_FORMAT and "final_switch_success" in stored:
-        return stored  # nothing to add: no need to build the run
-    run, learner, state = load_trained(out, teacher, env)
-    gripper = action_layout(run.env).gripper
-    result = upgrade_result(stored, gripper)
-    if gripper and "final_switch_success" not in result:
-        run.show_progress = True
-        student = run._evaluate(learner, state, run.config.eval_episodes, "switch gripper", acting="switch")
-        teacher_switch = run._teacher_success("switch")
-        result = redeploy({**result, "final_switch_success": student.success, "final_switch_ci95": list(student.ci95),
-                           "teacher_switch_success": teacher_switch.success,
-                           "teacher_switch_ci95": list(teacher_switch.ci95)}, run.deployed)
-    if result != stored:
-        _write_json(path, result)
-    return result
-
-
-def dataset_name(c: RunConfig) -> str:
-    """The cache key of a run's teacher dataset: every run with the same task, triplet,
-    teacher (and its version), observations and seed trains on the first ``n_offline``
-    episodes of one store, so a larger budget extends a smaller one's episodes (episode
-    ``i`` of a seed is the same whoever collects it)."""
-    return store_name(c.task, c.triplet, c.teacher, OBS_MODE_OF_DATA[c.obs_mode], c.image_size, c.seed)
-
-
-def store_name(task: str, triplet: str, teacher: str, data_mode: str, image_size: int, seed: int) -> str:
-    """The cache name of a teacher dataset (``dataset_name``), from what it holds."""
-    return f"{task}-{triplet}-{teacher_key(task, teacher)}-{data_mode}{image_size}-s{seed}"
-
-
-def store_name_of_spec(spec: dict[str, Any]) -> str:
-    """The cache name under which a run finds the teacher dataset of store spec ``spec``."""
-    images = [e["shape"] for e in spec["obs"].values() if len(e["shape"]) == 3]
-    return store_name(spec["task"], str(spec["triplet"]), spec["teacher"], "both" if images else "state",
-                      images[0][0] if images else RunConfig().image_size, spec["seed"])
-
-
-def dataset_dir(c: RunConfig) -> Path:
-    """The store of a run's teacher episodes in its cache. A store named by its size
-    (``...-n<episodes>-s<seed>``, as caches were before stores grew) is taken over, the
-    largest one, so that no episode it holds is collected again."""
-    cache = Path(c.dataset_cache)
-    store = cache / dataset_name(c)
-    if store.exists() or not cache.is_dir():
-        return store
-    sized = re.compile(re.escape(store.name[: -len(f"-s{c.seed}")]) + rf"-n(\d+)-s{c.seed}")
-    legacy = [(int(m.group(1)), d) for d in cache.iterdir() if (m := sized.fullmatch(d.name))]
-    if legacy:
-        episodes, largest = max(legacy)
-        largest.rename(store)
-        print(f"collect: {largest.name} ({episodes} episodes) is now {store.name}, which grows as budgets need")
-    return store
-
-
-def _online_seed(seed: int, slot: int) -> int:
-    return 500_000_000 + seed * 1_000_003 + slot
-
-
-def _online_key(seed: int, slot: int) -> int:
-    """The PRNG seed the student samples its actions with in student episode ``slot``."""
-    return seed * 104_729 + slot
-
-
-class _Recorder:
-    """Metrics as JSON lines and TensorBoard scalars."""
-
-    def __init__(self, file: Any, writer: SummaryWriter, start: float):
-        self.file, self.writer, self.start = file, writer, start
-
-    def close(self) -> None:
-        self.file.close()
-        self.writer.close()
-
-    def wall_seconds(self) -> float:
-        return time.time() - self.start
-
-    def event(self, record: dict[str, Any]) -> None:
-        self.file.write(json.dumps({**record, "wall_seconds": self.wall_seconds()}) + "\n")
-        self.file.flush()
-
-    def train(self, step: int, used: int, metrics: dict[str, Any]) -> None:
-        scalars = {k: float(v) for k, v in metrics.items()}
-        self.event({"kind": "train", "gradient_steps": step, "episodes_used": used, **scalars})
-        for k, v in scalars.items():
-            self.writer.add_scalar(f"train/{k}", v, step)
-
-    def episode(self, step: int, used: int, episode: dict[str, Any]) -> None:
-        """One student episode as it entered the replay: success, sparse and shaped return."""
-        record = {"success": episode_success(episode), "return": float(np.sum(episode["rewards"])),
-                  "shaped_return": float(np.sum(episode["shaped_rewards"]))}
-        self.event({"kind": "episode", "gradient_steps": step, "episodes_used": used, **record})
-        for k in ("return", "shaped_return"):
-            self.writer.add_scalar(f"student/{k}", record[k], used)
-
-    def eval(self, step: int, used: int, online: int, result: EvalResult) -> None:
-        self.event({"kind": "eval", "gradient_steps": step, "episodes_used": used, "online_episodes": online,
-                    **result.as_dict()})
-        self.writer.add_scalar("eval/success_vs_gradient_steps", result.success, step)
-        self.writer.add_scalar("eval/success_vs_episodes", result.success, used)
-        self.writer.flush()
 
 
 def train(config: RunConfig, out: str | Path, env: gym.Env | None = None, teacher: Teacher | None = None,

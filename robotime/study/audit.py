@@ -71,7 +71,7 @@ def _stores(run: Any) -> list[EpisodeStore]:
 def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollouts: int = 4, seed: int = 0,
               show_progress: bool = True) -> dict[str, Any]:
     """Audit a trained run's critic (see the module docstring); the per-state records and a summary."""
-    from robotime.run.loop import load_trained
+    from robotime.run.trained import load_trained
 
     run, learner, state = load_trained(run_dir)
     if not learner.method.needs_critic:

@@ -22,7 +22,8 @@ from robotime.config import SETTINGS, ConfigError, RunConfig, setting_kind
 from robotime.presets import split_row
 from robotime.processes import WorkerDied, worker_pool
 from robotime.run.collect import collect_teacher_episodes
-from robotime.run.loop import dataset_dir, train
+from robotime.run.datasets import dataset_dir
+from robotime.run.loop import train
 from robotime.run.names import check_names
 from robotime.study.ray_points import run_on_ray
 from robotime.study.report import load_result, mean_and_spread
