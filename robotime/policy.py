@@ -44,6 +44,7 @@ import flax.serialization
 import jax
 import numpy as np
 
+from robotime.agents.learner import CHECKPOINT_FILE, read_checkpoint
 from robotime.agents.networks import Actor, NetworkConfig, ObsField, ObsSpec, dummy_obs
 from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import STACKING, ActionDistribution, ActionLayout
@@ -284,23 +285,22 @@ class Policy:
         """The student of a run directory at its last checkpoint, in the action bounds the run
         recorded (none for a run written before runs recorded them)."""
         run_dir = Path(run_dir)
-        needed = [run_dir / n for n in ("config.json", "checkpoint.msgpack", "normalizer.json")]
+        needed = [run_dir / n for n in ("config.json", CHECKPOINT_FILE, "normalizer.json")]
         absent = [p.name for p in needed if not p.exists()]
         if absent:
             raise PolicyError(f"{run_dir} is not a trained run directory (it lacks {absent}): give a run that "
                               "'robotime train' has checkpointed, or a policy file")
         config = RunConfig.load(needed[0])
         try:
-            checkpoint = flax.serialization.msgpack_restore(needed[1].read_bytes())
-            learner = json.loads(checkpoint["learner"])
-            params = checkpoint["state"]["actor_params"]
-        except Exception as err:  # msgpack raises several unrelated types on bad input
+            learner, state = read_checkpoint(needed[1].read_bytes())
+            params, steps = state["actor_params"], int(state["step"])
+        except (OSError, ValueError, KeyError, TypeError) as err:
             raise PolicyError(f"{needed[1]} is not a readable learner checkpoint ({err!r}); train the run again "
                               "or resume it to write a new one") from None
         spec = tuple(ObsField(k, tuple(shape), dtype) for k, shape, dtype in learner["obs"])
         source = {"method": config.method, "task": config.task, "triplet": config.triplet,
                   "teacher": config.teacher, "seed": config.seed, "budget": config.budget,
-                  "gradient_steps": int(checkpoint["state"]["step"]), "run": str(run_dir)}
+                  "gradient_steps": steps, "run": str(run_dir)}
         layout = ActionLayout.from_json(learner["action"]) if "action" in learner else STACKING
         try:
             bounds = read_action_bounds(run_dir)

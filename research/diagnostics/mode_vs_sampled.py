@@ -25,10 +25,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import jax
 import numpy as np
 
+from robotime.agents.learner import CHECKPOINT_FILE
 from robotime.agents.networks import sample_actions
 from robotime.distributions import ARM_DIMS, mode
 from robotime.run.evaluate import evaluate
-from robotime.run.loop import CHECKPOINT
 from robotime.run.student import student_view
 from robotime.run.trained import load_trained
 from robotime.spaces import batch_obs
@@ -49,7 +49,7 @@ def evaluate_run(run_dir: Path, episodes: int) -> dict:
     """{variant: evaluation result} for one run, from its saved file when it has one; prints each rate."""
     print(run_dir, flush=True)
     saved = run_dir / "mode_vs_sampled.json"
-    if saved.is_file() and saved.stat().st_mtime >= (run_dir / CHECKPOINT).stat().st_mtime:
+    if saved.is_file() and saved.stat().st_mtime >= (run_dir / CHECKPOINT_FILE).stat().st_mtime:
         results = json.loads(saved.read_text())
         if results["episodes"] == episodes:
             for name in VARIANTS:

@@ -22,7 +22,8 @@ dual variables.
 
 The Q-values for the weights come from the online critic of this step, gradient
 stopped. The state is a ``LearnerState`` pytree of arrays: checkpoint it with
-``state_to_bytes`` / ``state_from_bytes`` (flax msgpack), or pickle it.
+``state_to_bytes`` / ``state_from_bytes`` (flax msgpack; ``read_checkpoint`` reads the format,
+for every reader of ``CHECKPOINT_FILE``), or pickle it.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ from robotime.settings import bad, derived, setting
 Array = jax.Array
 Params = Any
 CHECKPOINT_FORMAT = 2
+CHECKPOINT_FILE = "checkpoint.msgpack"  # a run directory's learner state (``state_to_bytes``), which policies read too
 
 
 PAPER_SCHEDULE_STEPS = 1_100_000  # AWAC's schedule in the paper (methods.AwacSchedule)
@@ -405,23 +407,39 @@ class Learner:
 
     def state_from_bytes(self, data: bytes) -> LearnerState:
         """Restore a state written by ``state_to_bytes`` of a learner with the same method, spec and sizes."""
-        try:
-            payload = flax.serialization.msgpack_restore(data)
-        except Exception as err:  # msgpack raises several unrelated types on bad input
-            raise ValueError("not a robotime learner checkpoint (unreadable msgpack)") from err
-        if not isinstance(payload, dict) or "format" not in payload:
-            raise ValueError("not a robotime learner checkpoint")
-        if payload["format"] != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint format {payload['format']}; this version of robotime reads format "
-                             f"{CHECKPOINT_FORMAT} only")
-        if payload["learner"] != self._identity():
-            raise ValueError(f"checkpoint is for learner {payload['learner']}, not {self._identity()}")
+        identity, state_dict = read_checkpoint(data)
+        if identity != json.loads(self._identity()):
+            raise ValueError(f"checkpoint is for learner {json.dumps(identity)}, not {self._identity()}")
         template = jax.eval_shape(self.init, jax.random.PRNGKey(0))
         try:
-            state = flax.serialization.from_state_dict(template, payload["state"])
+            state = flax.serialization.from_state_dict(template, state_dict)
         except (ValueError, KeyError) as err:
             raise ValueError(f"checkpoint does not match this learner's state structure: {err}") from err
         shapes = jax.tree.map(lambda t, x: t.shape == np.shape(x), template, state)
         if not all(jax.tree.leaves(shapes)):
             raise ValueError("checkpoint parameter shapes differ from this learner's (network sizes changed?)")
         return jax.tree.map(jnp.asarray, state)
+
+
+def read_checkpoint(data: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The two parts of a checkpoint that ``Learner.state_to_bytes`` wrote: the learner's identity
+    (``method``, ``obs`` as [key, shape, dtype] rows and, but on the stacking tasks, ``action``, its
+    layout) and the state as a flax state dict (``actor_params``, ``step``, ...); a ValueError that
+    says why for a file that is not one, or one of another format."""
+    try:
+        payload = flax.serialization.msgpack_restore(data)
+    except Exception as err:  # msgpack raises several unrelated types on bad input
+        raise ValueError("not a robotime learner checkpoint (unreadable msgpack)") from err
+    if not isinstance(payload, dict) or "format" not in payload:
+        raise ValueError("not a robotime learner checkpoint")
+    if payload["format"] != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint format {payload['format']}; this version of robotime reads format "
+                         f"{CHECKPOINT_FORMAT} only")
+    try:
+        identity, state = json.loads(payload["learner"]), payload["state"]
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"not a robotime learner checkpoint (its learner or state is missing or unreadable: "
+                         f"{err!r})") from None
+    if not isinstance(identity, dict) or not isinstance(state, dict):
+        raise ValueError("not a robotime learner checkpoint (its learner or state is not a dictionary)")
+    return identity, state

@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from tensorboardX import SummaryWriter
 
-from robotime.agents.learner import Learner, LearnerState
+from robotime.agents.learner import CHECKPOINT_FILE, Learner, LearnerState
 from robotime.agents.methods import Method
 from robotime.config import ConfigError, IgnoredSetting, RunConfig, TrainingDiverged
 from robotime.data.episodes import EpisodeStore, episode_success
@@ -75,7 +75,7 @@ from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, check_teacher
 from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
 
-CHECKPOINT, PROGRESS, RESULT = "checkpoint.msgpack", "progress.json", "result.json"
+PROGRESS, RESULT = "progress.json", "result.json"
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
 OVERRUN_WARNING = 0.1  # share of paced steps slower than their period that earns a warning
 
@@ -567,7 +567,7 @@ class Run:
         raise TrainingDiverged(
             f"training diverged: {', '.join(bad)} not finite (NaN or inf) at gradient step {step} (checked every "
             f"{self.config.log_every} steps, log_every, and before each checkpoint); the run stopped. "
-            f"Its episodes are kept, and {self.out / CHECKPOINT} holds the last good learner state (step {last}); "
+            f"Its episodes are kept, and {self.out / CHECKPOINT_FILE} holds the last good learner state (step {last}); "
             "the losses before it are in metrics.jsonl. Lower the learning rates or check the rewards and "
             "observations for infinities, then train into a new --out")
 
@@ -577,13 +577,13 @@ class Run:
 
     def _checkpoint(self, s: _Session) -> None:
         self._stop_if_diverged(s, {})
-        tmp = self.out / (CHECKPOINT + ".tmp")
+        tmp = self.out / (CHECKPOINT_FILE + ".tmp")
         tmp.write_bytes(s.learner.state_to_bytes(s.state))
-        os.replace(tmp, self.out / CHECKPOINT)
+        os.replace(tmp, self.out / CHECKPOINT_FILE)
         write_json(self.out / PROGRESS, s.progress.__dict__)
 
     def _restore(self, learner: Learner) -> tuple[LearnerState, _Progress]:
-        path = self.out / CHECKPOINT
+        path = self.out / CHECKPOINT_FILE
         if not path.exists():
             return learner.init(jax.random.PRNGKey(self.config.seed)), _Progress()
         try:

@@ -10,10 +10,10 @@ from typing import Any
 
 import gymnasium as gym
 
-from robotime.agents.learner import Learner, LearnerState
+from robotime.agents.learner import CHECKPOINT_FILE, Learner, LearnerState
 from robotime.config import ConfigError, RunConfig
 from robotime.data.normalization import ObsNormalizer
-from robotime.run.loop import CHECKPOINT, RESULT, Run, write_json
+from robotime.run.loop import RESULT, Run, write_json
 from robotime.run.results import RESULT_FORMAT, redeploy, upgrade_result
 from robotime.spaces import action_layout
 from robotime.teachers.base import Teacher
@@ -26,13 +26,13 @@ def load_trained(out: str | Path, teacher: Teacher | None = None,
     on an environment or from a teacher of one's own (``train(..., env=..., teacher=...)``)
     needs them again."""
     out = Path(out)
-    absent = [n for n in ("config.json", CHECKPOINT, "normalizer.json") if not (out / n).exists()]
+    absent = [n for n in ("config.json", CHECKPOINT_FILE, "normalizer.json") if not (out / n).exists()]
     if absent:
         raise ConfigError(f"{out} is not a trained run directory (it lacks {absent}): give a run that "
                           "'robotime train' has checkpointed")
     run = Run(RunConfig.load(out / "config.json"), out, env=env, teacher=teacher, show_progress=False)
     learner = run._learner()
-    state = learner.state_from_bytes((out / CHECKPOINT).read_bytes())
+    state = learner.state_from_bytes((out / CHECKPOINT_FILE).read_bytes())
     run.normalizer = ObsNormalizer.load(out / "normalizer.json")
     return run, learner, state
 

@@ -75,7 +75,9 @@ def teacher_version(task: str, name: str) -> str:
     check_teacher_name(task, name)
     path = _policy_path(name)
     if path is not None:
-        stamp = (path / "checkpoint.msgpack" if path.is_dir() else path).stat().st_mtime
+        from robotime.agents.learner import CHECKPOINT_FILE  # here: a scripted teacher's caller needs no jax
+
+        stamp = (path / CHECKPOINT_FILE if path.is_dir() else path).stat().st_mtime
         return f"sha-{_policy_digest(path.resolve(), stamp)}"
     if task == "rgb-stacking":
         return "released"
