@@ -23,13 +23,13 @@ import gymnasium as gym
 
 from teacher_variant import parse_knob  # beside this script
 from robotime.cli import teacher_table
-from robotime.run.evaluate import Policy
+from robotime.run.evaluate import Controller
 from robotime.tasks.registry import make_env, test_triplets
 from robotime.teachers import scripted
 from robotime.spaces import batch_obs
 
 
-def variant_policy(name: str, knobs: scripted.TeacherKnobs, triplet: str) -> tuple[gym.Env, Policy]:
+def variant_policy(name: str, knobs: scripted.TeacherKnobs, triplet: str) -> tuple[gym.Env, Controller]:
     """A state environment and the variant's mode action on it (picklable through ``partial``)."""
     teacher = scripted.ScriptedTeacher(name, knobs)
     return make_env("ministack", triplet, obs_mode="state"), lambda o: teacher(batch_obs(o)).mode()[0]

@@ -15,10 +15,12 @@ from robotime.distributions import ActionDistribution
 from robotime.spaces import batch_obs
 from robotime.teachers.base import Teacher, check_teacher_params
 
-Actor = Callable[[dict[str, np.ndarray]], tuple[np.ndarray, ActionDistribution]]
+# What acts in an episode: one observation to the action taken and the distribution it was drawn from
+# (an episode's "behaviour"); not a network (agents.networks.Actor) nor a Ray actor (run/parallel.py).
+Behaviour = Callable[[dict[str, np.ndarray]], tuple[np.ndarray, ActionDistribution]]
 
 
-def teacher_actor(teacher: Teacher, rng: np.random.Generator) -> Actor:
+def teacher_actor(teacher: Teacher, rng: np.random.Generator) -> Behaviour:
     """Act by sampling the teacher's distribution (the offline data's behaviour policy)."""
 
     def act(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:
@@ -33,7 +35,7 @@ def _stack_params(dists: list[ActionDistribution]) -> dict[str, np.ndarray]:
             for k in dists[0].params()}
 
 
-def rollout(env: gym.Env, act: Actor, teacher: Teacher, seed: int,
+def rollout(env: gym.Env, act: Behaviour, teacher: Teacher, seed: int,
             teacher_is_behaviour: bool = False) -> dict:
     """One full episode. With ``teacher_is_behaviour`` the behaviour distributions are the
     teacher's own and are not queried twice."""

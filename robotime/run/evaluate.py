@@ -11,7 +11,9 @@ import numpy as np
 from robotime.processes import worker_pool
 from robotime.progress import progress_bar
 
-Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
+# What an evaluation acts with: one observation to one action (gripper.DeterministicController,
+# run.student.ProposalController). Not the class robotime.policy.Policy, which gives distributions.
+Controller = Callable[[dict[str, np.ndarray]], np.ndarray]
 EVAL_SEED_OFFSET = 10_000_000  # evaluation episodes never share seeds with collection
 
 
@@ -43,7 +45,7 @@ def eval_seed(seed: int, episode: int) -> int:
     return EVAL_SEED_OFFSET + seed * 100_003 + episode
 
 
-def episode_outcome(env: gym.Env, policy: Policy, reset_seed: int) -> tuple[bool, bool]:
+def episode_outcome(env: gym.Env, policy: Controller, reset_seed: int) -> tuple[bool, bool]:
     """One episode: (success at the final step, success at any step). A policy with a
     ``reset()`` (one that remembers within an episode) is reset first."""
     obs, _ = env.reset(seed=reset_seed)
@@ -77,7 +79,7 @@ def _tally(outcomes: Iterable[tuple[bool, bool]], episodes: int, description: st
     return summarise_outcomes(done)
 
 
-def evaluate(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
+def evaluate(env: gym.Env, policy: Controller, episodes: int, seed: int = 0,
              description: str = "evaluate", show_progress: bool = True) -> EvalResult:
     """Run ``episodes`` episodes; success = sparse reward 1 at the final step."""
     outcomes = (episode_outcome(env, policy, eval_seed(seed, ep)) for ep in range(episodes))
@@ -87,7 +89,7 @@ def evaluate(env: gym.Env, policy: Policy, episodes: int, seed: int = 0,
 _worker: dict[str, Any] = {}
 
 
-def _init_worker(factory: Callable[[], tuple[gym.Env, Policy]]) -> None:
+def _init_worker(factory: Callable[[], tuple[gym.Env, Controller]]) -> None:
     _worker["env"], _worker["policy"] = factory()
 
 
@@ -95,7 +97,7 @@ def _worker_episode(reset_seed: int) -> tuple[int, bool, bool]:
     return (reset_seed, *episode_outcome(_worker["env"], _worker["policy"], reset_seed))
 
 
-def outcomes_in_parallel(factory: Callable[[], tuple[gym.Env, Policy]], reset_seeds: Sequence[int],
+def outcomes_in_parallel(factory: Callable[[], tuple[gym.Env, Controller]], reset_seeds: Sequence[int],
                          workers: int) -> Iterator[tuple[int, bool, bool]]:
     """(reset seed, success at the final step, success at any step) of one episode per
     seed, in seed order, from ``workers`` processes that each build their environment
@@ -105,7 +107,7 @@ def outcomes_in_parallel(factory: Callable[[], tuple[gym.Env, Policy]], reset_se
         yield from pool.map(_worker_episode, reset_seeds)
 
 
-def evaluate_in_parallel(factory: Callable[[], tuple[gym.Env, Policy]], episodes: int, seed: int = 0,
+def evaluate_in_parallel(factory: Callable[[], tuple[gym.Env, Controller]], episodes: int, seed: int = 0,
                          workers: int = 2, description: str = "evaluate", show_progress: bool = True) -> EvalResult:
     """``evaluate`` on ``workers`` processes (see ``outcomes_in_parallel``): the same
     episodes, the same result."""

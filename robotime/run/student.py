@@ -16,7 +16,7 @@ from robotime.config import ConfigError, RunConfig
 from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import ActionDistribution
 from robotime.gripper import DeterministicController
-from robotime.run.actors import Actor
+from robotime.run.actors import Behaviour
 from robotime.run.budget import awac_schedule_steps
 from robotime.spaces import PREVIOUS_ACTION, action_layout, batch_obs
 from robotime.teachers.base import Teacher
@@ -74,7 +74,7 @@ def student_view(obs: dict[str, np.ndarray], keys: Sequence[str], normalizer: Ob
 
 
 def student_actor(learner: Learner, actor_params: object, view: Callable[[dict], dict], key: jax.Array,
-                  proposals: tuple[object, Teacher] | None = None) -> Actor:
+                  proposals: tuple[object, Teacher] | None = None) -> Behaviour:
     """Act online as the student does: a sample of its policy at ``actor_params``, with the
     distribution it was sampled from (the step's behaviour distribution). With ``proposals``
     ``(critic_params, teacher)`` (``CriticConfig.teacher_proposals``, IBRL), a sample of the
