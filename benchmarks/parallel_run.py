@@ -73,7 +73,7 @@ def learner_seconds(run: Path, config: RunConfig, updates: int) -> float:
     sampler = MixedSampler(offline, online, lambda step: trained.method.offline_fraction(step / schedule_steps))
 
     def update(state, i: int):
-        batch = sampler.sample(np.random.default_rng(i), config.batch_size, config.n_step, config.discount,
+        batch = sampler.sample(np.random.default_rng(i), config.batch_size, trained.config.n_step, config.discount,
                                reward_key=config.method_row().reward_key, step=i)
         batch = {**batch, **{k: student_view(batch[k], trained.keys, trained.normalizer,
                                              trained.config.student_previous_action) for k in ("obs", "next_obs")}}

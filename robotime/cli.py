@@ -20,6 +20,8 @@ from robotime.processes import WorkerDied
 
 TEACHER_HELP = ("mastery, generalization, generalist (ministack's learned one), or the path of a policy file "
                 "(robotime export-policy) or trained run directory")
+TRAIN_TEACHER_HELP = (TEACHER_HELP + "; or bc:DATASET, BC trained on the demonstrations DATASET into the run's "
+                      "teacher/ (which are then the teacher data too), or none, with --demonstrations alone")
 
 
 def _layer_sizes(text: str) -> tuple[int, ...]:
@@ -204,7 +206,7 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
         group = p.add_argument_group(title)
         for name in (n for n in names if n not in skip):
             f = SETTING_FIELDS[name]
-            doc = TEACHER_HELP if name == "teacher" else f.metadata["doc"]
+            doc = TRAIN_TEACHER_HELP if name == "teacher" else f.metadata["doc"]
             if name == "method":
                 from robotime.agents.methods import METHODS
 
@@ -238,17 +240,29 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rate(success: float | None) -> str:
+    """A success rate as printed; "none" for the teacher of a run on demonstrations alone."""
+    return "none" if success is None else f"{100 * success:.1f} %"
+
+
 def result_line(result: dict, out: str) -> str:
     """A run's result in one line: the deployed controller's success beside the teacher's
     under it, then the other ways the same student acts; the run's wall time and, where it
     was paced (``control_hz``), the robot time of its budget."""
     r, (lo, hi) = result, result["success_ci95"]
     robot = f", robot time {r['robot_seconds']:.1f} s" if "robot_seconds" in r else ""
-    others = ", ".join(f"{name} {100 * r[f'final_{name}_success']:.1f} vs {100 * r[f'teacher_{name}_success']:.1f} %"
+    taught = r["teacher_success"] is not None  # a run on demonstrations alone has no teacher to evaluate
+
+    def vs(name: str) -> str:
+        return f" vs {100 * r[f'teacher_{name}_success']:.1f}" if taught else ""
+
+    others = ", ".join(f"{name} {100 * r[f'final_{name}_success']:.1f}{vs(name)} %"
                        for name in ("mode", "switch") if name != r["deployed"] and f"final_{name}_success" in r)
     others += ("; " if others else "") + f"sampled {100 * r['final_sampled_success']:.1f} %"
+    against = (f"vs teacher {100 * r['teacher_success']:.1f} %, both by the {r['deployed']} controller" if taught else
+               f"by the {r['deployed']} controller, no teacher to compare (demonstrations alone)")
     return (f"{r['method']}: success {100 * r['final_success']:.1f} % (95 % CI {100 * lo:.1f}-{100 * hi:.1f}) "
-            f"vs teacher {100 * r['teacher_success']:.1f} %, both by the {r['deployed']} controller ({others}); "
+            f"{against} ({others}); "
             f"{result['episodes_used']} episodes ({result['offline_episodes']} teacher, {result['online_episodes']} "
             f"student), {result['gradient_steps']} gradient steps, {result['wall_seconds']:.0f} s{robot}; results in "
             f"{out}")
@@ -274,7 +288,7 @@ def _study(args: argparse.Namespace) -> int:
 
     def show(point, r: dict) -> None:
         print(f"[{next(done)}/{len(points)} new] {point.row} {args.sweep}={getattr(point.config, args.sweep)} "
-              f"seed {r['seed']}: success {100 * r['final_success']:.1f} % (teacher {100 * r['teacher_success']:.1f} %, "
+              f"seed {r['seed']}: success {100 * r['final_success']:.1f} % (teacher {_rate(r['teacher_success'])}, "
               f"{r['deployed']} controller), "
               f"{r['wall_seconds']:.0f} s", flush=True)
 
@@ -311,9 +325,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     for run in args.runs:
         r = add_switch_evaluation(run)
-        print(f"{run}: success {100 * r['final_success']:.1f} % vs teacher {100 * r['teacher_success']:.1f} %, both by the "
+        print(f"{run}: success {100 * r['final_success']:.1f} % vs teacher {_rate(r['teacher_success'])}, both by the "
               f"{r['deployed']} controller (mode {100 * r['final_mode_success']:.1f} vs "
-              f"{100 * r['teacher_mode_success']:.1f} %)", flush=True)
+              f"{_rate(r['teacher_mode_success'])})", flush=True)
     return 0
 
 

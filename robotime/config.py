@@ -26,6 +26,7 @@ from typing import Any, Callable, Iterator
 
 from robotime.agents.learner import LearnerConfig
 from robotime.agents.methods import METHODS, Method, get_method
+from robotime.data.demonstrations import NO_TEACHER, bc_dataset
 from robotime.settings import ConfigError, IgnoredSetting, bad, check_choices, setting, setting_fields
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
@@ -45,7 +46,13 @@ class RunSpec:
     task: str = setting("ministack", "the task (ministack, rgb-stacking)")
     triplet: str = setting("1", "the object triplet (1-5, train, heldout)")
     teacher: str = setting("generalization", "a teacher name (mastery, generalization; on ministack also the "
-                                             "learned generalist) or the path of a policy file or run directory")
+                                             "learned generalist), the path of a policy file or run directory, "
+                                             "'bc:DATASET' (BC trained on demonstrations, in the run's teacher/) or "
+                                             "'none' (demonstrations alone)")
+    demonstrations: str | None = setting(
+        None, "the teacher data are the first round(p N) episodes of this Minari dataset (its directory or id) "
+              "instead of teacher rollouts; it needs actions only. None: the teacher's rollouts (with teacher "
+              "'bc:DATASET': DATASET)", kind=str)
     method: str = setting("r-crr", "the method, a row of the method table")
     budget: int = setting(300, "N: episodes of robot time, offline (teacher) and online (student)")
     offline_fraction: float = setting(0.5, "p: round(p N) teacher episodes, the rest the student's")
@@ -57,6 +64,15 @@ class RunSpec:
     def __post_init__(self) -> None:
         object.__setattr__(self, "triplet", str(self.triplet))
         check_choices(self)
+        taught_by = bc_dataset(self.teacher)
+        if taught_by == "":
+            raise bad(self, "teacher", "'bc:' takes the demonstrations BC learns from: bc:DATASET, a Minari dataset's "
+                                       "directory or id")
+        if taught_by is not None and self.demonstrations is None:
+            object.__setattr__(self, "demonstrations", taught_by)
+        if self.teacher == NO_TEACHER and self.demonstrations is None:
+            raise bad(self, "teacher", "'none' means no teacher to query, so the teacher data must be demonstrations: "
+                                       "give RunConfig.demonstrations (--demonstrations DATASET)")
         if self.method not in METHODS:
             raise bad(self, "method", f"unknown method; choose one of {sorted(METHODS)}")
         if self.budget < 1:
@@ -195,9 +211,13 @@ _ONLINE = ("the methods with student episodes ({which})", lambda c, m: not m.off
 # its own that its method ignores (``RunConfig.ignored_settings``), and runs on; ``{which}``
 # becomes the methods that use it.
 _METHOD_SETTINGS: dict[str, tuple[str, Callable[[Any, Method], bool]]] = {
-    "offline_updates": ("the methods with an offline phase ({which})", lambda c, m: m.trains_offline_updates),
-    "offline_eval_every": ("an offline phase ({which}) or a warm-up (warmup_updates)",
-                           lambda c, m: m.trains_offline_updates or c.warmup_updates > 0),
+    "offline_updates": ("the methods with an offline phase ({which}) and a teacher trained from demonstrations "
+                        "(teacher 'bc:DATASET')",
+                        lambda c, m: m.trains_offline_updates or bc_dataset(c.teacher) is not None),
+    "offline_eval_every": ("an offline phase ({which}), a warm-up (warmup_updates) or a teacher trained from "
+                           "demonstrations (teacher 'bc:DATASET')",
+                           lambda c, m: m.trains_offline_updates or c.warmup_updates > 0
+                           or bc_dataset(c.teacher) is not None),
     "offline_batch_fraction": ("the methods whose batches mix teacher and student episodes ({which})",
                                lambda c, m: m.data == "D+B"),
     "eta": ("the methods whose weights have a fixed temperature ({which})",
@@ -233,7 +253,7 @@ BEFORE_FIELD: dict[str, Any] = {
     "mpo_init_alpha_gripper": 10.0, "mpo_dual_lr": 1e-2,
     # settings of format 3 that are new mechanisms, off before
     "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2, "teacher_proposals": False,
-    "control_hz": None, "episode_timeout": None,
+    "control_hz": None, "episode_timeout": None, "demonstrations": None,
     # changes no training; the results of older runs are upgraded to the controller "auto" deploys
     "deploy": "auto",
     # changes no training: the loss-logging interval, fixed at 200 before
@@ -259,9 +279,10 @@ def setting_groups() -> dict[str, tuple[str, ...]]:
 
 
 def setting_kind(name: str) -> type:
-    """The type of a setting's values: that of its default (float where the default is None)."""
-    default = SETTING_FIELDS[name].default
-    return float if default is None else type(default)
+    """The type of a setting's values: the ``kind`` its field names, else that of its default
+    (float where the default is None)."""
+    f = SETTING_FIELDS[name]
+    return f.metadata.get("kind") or (float if f.default is None else type(f.default))
 
 
 def setting_doc(name: str) -> str:
@@ -289,10 +310,16 @@ def _checked_value(name: str, value: Any) -> Any:
     raise ConfigError(f"RunConfig.{name}={value!r}: must be {_KIND_WORDS[kind]}, not {type(value).__name__}")
 
 
-def _replace_at(part: Any, path: tuple[str, ...], value: Any) -> Any:
-    if len(path) == 1:
-        return dataclasses.replace(part, **{path[0]: value})
-    return dataclasses.replace(part, **{path[0]: _replace_at(getattr(part, path[0]), path[1:], value)})
+def _replace_all(part: Any, changes: dict[tuple[str, ...], Any]) -> Any:
+    """``part`` with the values of ``changes`` (attribute paths below it), each part along
+    the way replaced once, so that its checks see all of its new values together."""
+    own = {path[0]: value for path, value in changes.items() if len(path) == 1}
+    nested: dict[str, dict[tuple[str, ...], Any]] = {}
+    for path, value in changes.items():
+        if len(path) > 1:
+            nested.setdefault(path[0], {})[path[1:]] = value
+    own.update({name: _replace_all(getattr(part, name), inner) for name, inner in nested.items()})
+    return dataclasses.replace(part, **own)
 
 
 def _get_at(obj: Any, path: tuple[str, ...]) -> Any:
@@ -327,10 +354,10 @@ class RunConfig:
             raise _unknown(unknown)
         checked = {name: _checked_value(name, value) for name, value in settings.items()}
         for part in PARTS:
-            changes = {name: v for name, v in checked.items() if SETTINGS[name][0] == part}
+            changes = {SETTINGS[name][1:]: v for name, v in checked.items() if SETTINGS[name][0] == part}
             try:
-                for name, value in changes.items():
-                    parts[part] = _replace_at(parts[part], SETTINGS[name][1:], value)
+                if changes:
+                    parts[part] = _replace_all(parts[part], changes)
             except ConfigError as err:
                 raise ConfigError(f"RunConfig.{err}") from None
         for name, part in parts.items():
@@ -350,6 +377,18 @@ class RunConfig:
         def bad_split(why: str) -> ConfigError:
             return ConfigError(f"RunConfig.offline_fraction={c.offline_fraction!r}: {why}")
 
+        if c.teacher == NO_TEACHER:
+            reads = [what for needed, what in (
+                (method.uses_teacher, "the teacher's distribution"),
+                (method.prior == "behaviour", "the distribution of the policy that acted the teacher data"),
+                (c.teacher_proposals, "the teacher's proposals")) if needed]
+            if reads:
+                raise ConfigError(f"RunConfig.method={c.method!r}: {c.method} learns from {' and '.join(reads)}, and "
+                                  f"teacher 'none' (demonstrations alone) has none to query: give teacher "
+                                  f"'bc:{c.demonstrations}' to train one from the demonstrations, or a policy")
+        if c.demonstrations is not None and c.n_offline == 0 and bc_dataset(c.teacher) is None:
+            raise ConfigError(f"RunConfig.demonstrations={c.demonstrations!r}: they are teacher data, and {c.method} at "
+                              f"a budget of {c.budget} and offline fraction {c.offline_fraction} takes none of them")
         if method.data == "D" and c.n_online:
             raise bad_split(f"{c.method} learns from teacher episodes only: use an offline fraction of 1")
         if method.data == "B" and c.n_offline:

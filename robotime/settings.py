@@ -23,10 +23,15 @@ class IgnoredSetting(UserWarning):
     """A setting given a value that the run's method has no use for: the run goes on without it."""
 
 
-def setting(default: Any, doc: str, choices: Sequence[Any] | None = None) -> Any:
+def setting(default: Any, doc: str, choices: Sequence[Any] | None = None, kind: type | None = None) -> Any:
     """A dataclass field with its default, its one-line documentation and, for a setting
-    that takes one of a few values, those values."""
-    metadata = {"doc": doc} if choices is None else {"doc": doc, "choices": tuple(choices)}
+    that takes one of a few values, those values. ``kind``: the type of its values where the
+    default is None and they are not numbers (``robotime.config.setting_kind``)."""
+    metadata: dict[str, Any] = {"doc": doc}
+    if choices is not None:
+        metadata["choices"] = tuple(choices)
+    if kind is not None:
+        metadata["kind"] = kind
     return dataclasses.field(default=default, metadata=metadata)
 
 

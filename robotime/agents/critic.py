@@ -52,9 +52,10 @@ class CriticConfig:
     """The critic's n-step TD target and its target network."""
 
     discount: float = setting(0.99, "the discount gamma of the critic's returns")
-    n_step: int = setting(
-        5, "the TD target bootstraps after this many steps of the stored episode, with no off-policy correction: 5 "
-           "(the paper's) for a reward only at success, 1 for a reward at every step")
+    n_step: int | None = setting(
+        None, "the TD target bootstraps after this many steps of the stored episode, with no off-policy correction; "
+              "None: fitted to the environment's reward where the run is built, 1 for a dense reward and 5 (the "
+              "paper's) for a sparse one (robotime/run/env_defaults.py)", kind=int)
     td_next_action: str = setting(
         "sampled", "the next action of the TD target: 'sampled' from the policy (the paper's; the critic values "
                    "the sampled policy) or its 'mode' (the critic values the deterministic policy)", NEXT_ACTIONS)
@@ -79,7 +80,7 @@ class CriticConfig:
         if not 0.0 < self.discount < 1.0:
             raise bad(self, "discount", "must lie in (0, 1)")
         for name in ("n_step", "td_next_samples", "target_period"):
-            if getattr(self, name) < 1:
+            if getattr(self, name) is not None and getattr(self, name) < 1:
                 raise bad(self, name, "must be a positive integer")
         if not 0.0 < self.tau <= 1.0:
             raise bad(self, "tau", "must lie in (0, 1]")

@@ -129,6 +129,16 @@ def spec_layout(spec: Mapping[str, Any]) -> ActionLayout:
     return ActionLayout(dims - gripper, gripper)
 
 
+def step_signals(reward: float, info: Mapping[str, Any]) -> tuple[float, float, bool]:
+    """What an episode records of a step (the environment contract, robotime/run/contract.py): its
+    sparse reward (the info's ``sparse_reward``, else the step's reward), its shaped reward (the
+    info's ``shaped_reward``, else the sparse one) and its success (the info's ``success``, else
+    Gymnasium-Robotics' ``is_success``, else a positive sparse reward)."""
+    sparse = float(info.get("sparse_reward", reward))
+    shaped = float(info.get("shaped_reward", sparse))
+    return sparse, shaped, bool(info.get("success", info.get("is_success", sparse > 0)))
+
+
 def _check_array(name: str, value: Any, dtype: Any, shape: tuple[int, ...]) -> None:
     dtype = np.dtype(dtype)
     if not isinstance(value, np.ndarray):

@@ -23,7 +23,8 @@ What goes where:
 ``import_minari`` reads such a dataset back into an episode store, exactly: every step's
 teacher distribution travels in the infos, so the imported episodes are teacher data D as
 if collected here. A dataset that robotime did not write lacks those distributions (and
-robotime's action layout) and is refused.
+robotime's action layout) and is refused: a run reads it as demonstrations instead
+(robotime/data/demonstrations.py).
 
 Images are stored losslessly (``jpeg_encoding=False``) unless asked otherwise. Minari
 needs a storage backend installed: ``h5py`` for "hdf5", the default (``minari[hdf5]``),
@@ -192,8 +193,8 @@ def _load(dataset_id: str) -> tuple[minari.MinariDataset, dict[str, Any]]:
     spec = dataset.storage.metadata.get("robotime_spec")
     if spec is None:
         raise StoreError(f"Minari dataset {dataset_id!r} was not written by robotime: it lacks the teacher's "
-                         "distribution at every step that teacher data needs; collect the data with robotime "
-                         "collect instead")
+                         "distribution at every step that teacher data needs; train on it as demonstrations instead "
+                         f"(robotime train --demonstrations {dataset_id} --teacher none, or --teacher bc:{dataset_id})")
     return dataset, spec
 
 

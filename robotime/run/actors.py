@@ -11,6 +11,7 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 
+from robotime.data.demonstrations import unknown_params
 from robotime.distributions import ActionDistribution
 from robotime.spaces import batch_obs
 from robotime.teachers.base import Teacher, check_teacher_params
@@ -35,10 +36,11 @@ def _stack_params(dists: list[ActionDistribution]) -> dict[str, np.ndarray]:
             for k in dists[0].params()}
 
 
-def rollout(env: gym.Env, act: Behaviour, teacher: Teacher, seed: int,
+def rollout(env: gym.Env, act: Behaviour, teacher: Teacher | None, seed: int,
             teacher_is_behaviour: bool = False) -> dict:
     """One full episode. With ``teacher_is_behaviour`` the behaviour distributions are the
-    teacher's own and are not queried twice."""
+    teacher's own and are not queried twice; without a teacher (a run on demonstrations alone)
+    the teacher's distribution is unknown, NaN (``data.demonstrations.unknown_params``)."""
     obs, _ = env.reset(seed=seed)
     observations, actions, behaviour = [obs], [], []
     rewards, shaped, success, discounts = [], [], [], []
@@ -58,9 +60,12 @@ def rollout(env: gym.Env, act: Behaviour, teacher: Teacher, seed: int,
     behaviour_params = _stack_params(behaviour)
     if teacher_is_behaviour:
         teacher_params = behaviour_params
+    elif teacher is None:
+        teacher_params = unknown_params(behaviour[0].layout, len(actions))
     else:
         teacher_params = teacher({k: v[:-1] for k, v in stacked_obs.items()}).params()
-    check_teacher_params(teacher_params)  # before the episode is stored
+    if teacher is not None:
+        check_teacher_params(teacher_params)  # before the episode is stored
     return {
         "obs": stacked_obs,
         "actions": np.stack(actions),

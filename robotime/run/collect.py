@@ -1,4 +1,5 @@
-"""Collecting teacher episodes into an episode store, resumably."""
+"""Filling an episode store with teacher data, resumably: teacher episodes collected, or demonstrations
+imported and relabelled."""
 
 from __future__ import annotations
 
@@ -8,12 +9,13 @@ import numpy as np
 
 import gymnasium as gym
 
-from robotime.data.episodes import EpisodeStore, episode_success, layout_spec, obs_spec
+from robotime.data.demonstrations import episode_of as demonstration_episode, open_demonstrations
+from robotime.data.episodes import EpisodeStore, StoreError, episode_success, layout_spec, obs_spec
 from robotime.progress import progress_bar
 from robotime.spaces import action_layout
 from robotime.run.actors import rollout, teacher_actor
 from robotime.tasks.registry import make_env
-from robotime.teachers.base import Teacher, check_teacher
+from robotime.teachers.base import Teacher, check_teacher, check_teacher_params
 from robotime.teachers.registry import make_teacher, teacher_version
 
 OBS_MODE_OF_DATA = {"state": "state", "vision": "both"}  # vision students keep the teacher's privileged state
@@ -44,6 +46,36 @@ def collect_into_store(store: EpisodeStore, env: gym.Env, teacher: Teacher, epis
             rng = np.random.default_rng([seed, slot])
             ep = rollout(env, teacher_actor(teacher, rng), teacher, episode_seed(seed, slot), teacher_is_behaviour=True)
             store.append(ep, {**meta, "seed": episode_seed(seed, slot), "success": episode_success(ep)}, slot=slot)
+            bar.update(job, completed=len(store))
+    return store
+
+
+def import_demonstrations(store: EpisodeStore, source: str, teacher: Teacher | None, episodes: int,
+                          bounds: tuple[np.ndarray, np.ndarray], show_progress: bool = True) -> EpisodeStore:
+    """Fill ``store`` with the first ``episodes`` episodes of the demonstrations ``source``
+    (robotime.data.demonstrations; ``bounds``: the environment's continuous action bounds, which
+    their actions are in), each relabelled as it is stored: its teacher distribution is
+    ``teacher``'s at each of its states, and so is its behaviour distribution, the demonstrator's
+    being unknown (a teacher trained from the demonstrations, ``bc:DATASET``, is the estimate of
+    it); with no teacher both stay unknown (NaN). Episodes already there count, so an import resumes."""
+    dataset = open_demonstrations(source)
+    if dataset.total_episodes < episodes:
+        raise StoreError(f"the demonstrations {source!r} hold {dataset.total_episodes} episodes, and the run's teacher "
+                         f"data takes {episodes}: lower the budget or the offline fraction")
+    store.discard_partial()
+    meta = {"task": store.spec.get("task"), "triplet": store.spec.get("triplet"), "teacher": store.spec.get("teacher"),
+            "policy": "demonstrations", "source": source}
+    with progress_bar(show_progress and len(store) < episodes) as bar:
+        job = bar.add_task(f"demonstrations -> {store.directory}", total=episodes, completed=min(len(store), episodes))
+        while len(store) < episodes:
+            slot = store.begin_episode(meta)
+            ep = demonstration_episode(dataset[slot], store.spec["obs"], store.layout, bounds)
+            if teacher is not None:
+                params = {k: np.asarray(v, np.float32)
+                          for k, v in teacher({k: v[:-1] for k, v in ep["obs"].items()}).params().items()}
+                check_teacher_params(params, f"at step {{step}} of demonstration {slot}")
+                ep = {**ep, "teacher": params, "behaviour": params}
+            store.append(ep, {**meta, "index": slot, "success": episode_success(ep)}, slot=slot)
             bar.update(job, completed=len(store))
     return store
 

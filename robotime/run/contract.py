@@ -34,6 +34,7 @@ from gymnasium.wrappers import RescaleAction, TimeLimit, TransformObservation
 
 from robotime.agents.critic import return_support
 from robotime.config import ConfigError, RunConfig
+from robotime.data.episodes import step_signals
 from robotime.spaces import STATE_KEY, action_layout, continuous_bounds, declared
 
 INFO_KEYS = ("success", "sparse_reward", "shaped_reward")  # what robotime reads of a step's info
@@ -46,10 +47,8 @@ class StepInfo(gym.Wrapper):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        info = dict(info)
-        sparse = info.setdefault("sparse_reward", float(reward))
-        info.setdefault("shaped_reward", sparse)
-        info.setdefault("success", bool(info.get("is_success", sparse > 0)))
+        sparse, shaped, success = step_signals(reward, info)
+        info = {**info, "sparse_reward": sparse, "shaped_reward": shaped, "success": success}
         return obs, reward, terminated, truncated, info
 
 

@@ -15,6 +15,17 @@ leaves in ``out``:
     tb/                the same metrics for TensorBoard
     result.json        the final result; with ``control_hz``, ``robot_seconds`` too: the robot
                        time of the budget's episodes, their steps times the control period
+    offline/           the teacher episodes, where they are the run's own: for a user's
+                       environment or teacher, and for demonstrations (their first n_offline
+                       episodes, relabelled by the run's teacher)
+    teacher/           with teacher ``bc:DATASET``: the run of BC on every demonstration of
+                       DATASET, without a teacher, whose policy is this run's teacher
+
+Demonstrations (``RunConfig.demonstrations``, robotime/data/demonstrations.py) stand in for the
+teacher's rollouts as the run's teacher data; with teacher ``none`` no teacher is queried, so a
+student step's teacher distribution is unknown (NaN) and the methods that would read it are
+refused (``RunConfig``), and with ``bc:DATASET`` the teacher is BC trained on them. Settings left
+None for the environment's reward (``n_step``) are fitted to it (robotime/run/env_defaults.py).
 
 With ``control_hz`` the run collects (teacher and student episodes) through ``run.pace.Paced``,
 each step taking the period a robot would; evaluation is not the budget's robot time and runs
@@ -46,9 +57,11 @@ import jax.numpy as jnp
 import numpy as np
 from tensorboardX import SummaryWriter
 
-from robotime.agents.learner import CHECKPOINT_FILE, Learner, LearnerState
+from robotime.agents.learner import CHECKPOINT_FILE, Learner, LearnerConfig, LearnerState
 from robotime.agents.methods import Method
-from robotime.config import ConfigError, IgnoredSetting, RunConfig, TrainingDiverged
+from robotime.config import (ConfigError, EvaluationConfig, IgnoredSetting, RunConfig, TrainingConfig,
+                             TrainingDiverged)
+from robotime.data.demonstrations import NO_TEACHER, bc_dataset, open_demonstrations
 from robotime.data.episodes import EpisodeStore, episode_success
 from robotime.data.normalization import ObsNormalizer
 from robotime.data.replay import MixedSampler, Replay
@@ -58,10 +71,11 @@ from robotime.progress import progress_bar
 from robotime.ray_engine import ray_session
 from robotime.run.actors import rollout
 from robotime.run.budget import updates_due
-from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
+from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec, import_demonstrations
 from robotime.run.contract import (ACTION_BOUNDS, action_bounds, check_env, critic_support, episode_limit,
                                    write_action_bounds)
 from robotime.run.datasets import dataset_dir
+from robotime.run.env_defaults import fit_defaults, fitted_line
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
 from robotime.run.pace import Paced
@@ -73,9 +87,10 @@ from robotime.run.student import ProposalController, build_learner, student_acto
 from robotime.spaces import action_layout, batch_obs
 from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, check_teacher
-from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
+from robotime.teachers.registry import make_teacher, policy_loader, teacher_key, teacher_version
 
 PROGRESS, RESULT = "progress.json", "result.json"
+TEACHER_RUN = "teacher"  # the run of a teacher trained from demonstrations (teacher 'bc:DATASET')
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
 OVERRUN_WARNING = 0.1  # share of paced steps slower than their period that earns a warning
 
@@ -139,9 +154,14 @@ class Run:
         self.method: Method = config.method_row()
         self.custom_env = env is not None
         self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
+        self.given_envs = env, eval_env  # as the user gave them, for the run of a teacher from demonstrations
         if config.actors and (self.custom_env or self.custom_teacher):
             raise ConfigError("actors build the run's environment and teacher in their own processes, which a "
                               "user's env or teacher object cannot reach: use RunConfig.actors=0 with them")
+        if config.actors and config.demonstrations is not None:
+            raise ConfigError("actors build the run's teacher by its name in their own processes, and a run on "
+                              "demonstrations has a teacher of its own ('none' or 'bc:DATASET'): use RunConfig.actors=0 "
+                              "with demonstrations")
         check_names(config, task=not self.custom_env, teacher=not self.custom_teacher)
         data_mode = OBS_MODE_OF_DATA[config.obs_mode]
         # A user's environment is checked against the contract (run/contract.py) before anything is collected.
@@ -150,26 +170,29 @@ class Run:
         self.action_bounds = action_bounds(env if env is not None else self.env)  # before check_env rescaled them
         self.eval_env = check_env(eval_env) if eval_env is not None else (self.env if self.custom_env else make_env(
             config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
-        self.config = config = critic_support(config, self.env)  # stored complete: a resume compares numbers
+        stored = RunConfig.load(self.out / "config.json") if (self.out / "config.json").exists() else None
+        config = critic_support(config, self.env)  # stored complete: a resume compares numbers
+        self.config, self.fitted = fit_defaults(config, self.env, stored)  # n_step for the env's reward
+        config = self.config
         # What the budget's episodes are collected on: the env at a robot's pace where one is set.
         self.collect_env = Paced(self.env, config.control_hz) if config.control_hz else self.env
-        self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
         self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
         if config.student_previous_action == "gripper" and not action_layout(self.env).gripper:
             raise ConfigError("student_previous_action='gripper' needs a gripper, and the environment's actions have "
                               "none: use 'all' or 'none'")
         self.deployed = deployed_controller(config.deploy, action_layout(self.env))
         self.normalizer: ObsNormalizer | None = None
-        self._check_directory()
+        self._check_directory(stored)
+        self.teacher: Teacher | None = teacher if teacher is not None else self._named_teacher()
 
     # -- set-up ----------------------------------------------------------------------
-    def _check_directory(self) -> None:
+    def _check_directory(self, stored: RunConfig | None) -> None:
+        """Refuse a directory that holds another run (``stored``, its config), else record this one's."""
         self.out.mkdir(parents=True, exist_ok=True)
         path = self.out / "config.json"
-        if path.exists():
+        if stored is not None:
             # beta None stands for the method's own: compare the beta each run trains with.
-            stored, given = (dataclasses.replace(c, beta=c.method_row().beta)
-                             for c in (RunConfig.load(path), self.config))
+            stored, given = (dataclasses.replace(c, beta=c.method_row().beta) for c in (stored, self.config))
             if stored != given:
                 diff = {k: (v, given.settings()[k]) for k, v in stored.settings().items() if v != given.settings()[k]}
                 raise ConfigError(f"{self.out} holds another run (fields differ, stored vs given: {diff}); "
@@ -181,11 +204,45 @@ class Run:
 
     def teacher_data_dir(self) -> Path:
         """Where this run's teacher episodes (data D) are stored: under its own directory
-        (``offline/``) for an environment or teacher of the user's, else in the shared cache
-        (``dataset_dir``)."""
-        if self.custom_env or self.custom_teacher:
+        (``offline/``) for an environment or teacher of the user's and for demonstrations, else in
+        the shared cache (``dataset_dir``)."""
+        if self.custom_env or self.custom_teacher or self.config.demonstrations is not None:
             return self.out / "offline"
         return dataset_dir(self.config)
+
+    def _named_teacher(self) -> Teacher | None:
+        """The teacher ``config.teacher`` names: none for ``none`` (demonstrations alone), BC
+        trained on demonstrations for ``bc:DATASET`` (``_bc_teacher``), else a registered one."""
+        c = self.config
+        if c.teacher == NO_TEACHER:
+            return None
+        dataset = bc_dataset(c.teacher)
+        if dataset is not None:
+            return self._bc_teacher(dataset)
+        return make_teacher(c.task, c.teacher, c.triplet)
+
+    def _bc_teacher(self, dataset: str) -> Teacher:
+        """The teacher of ``bc:DATASET``: BC on every episode of the demonstrations DATASET,
+        trained (or resumed, or read back finished) as a run of its own in ``teacher/`` under
+        this run's directory (``bc_teacher_config``), then loaded like any trained run."""
+        env, eval_env = self.given_envs
+        teacher_run = self.out / TEACHER_RUN
+        config = bc_teacher_config(self.config, open_demonstrations(dataset).total_episodes, dataset)
+        Run(config, teacher_run, env=env, eval_env=eval_env, show_progress=self.show_progress,
+            task_name=self.task_name).run()
+        return policy_loader()(teacher_run)
+
+    def _teacher_version(self) -> str:
+        """What identifies the teacher in the teacher data's spec: a registered teacher's version,
+        the weights' hash of a BC teacher from demonstrations, ``custom`` for a user's object."""
+        c = self.config
+        if self.custom_teacher:
+            return "custom"
+        if c.teacher == NO_TEACHER:
+            return NO_TEACHER
+        if bc_dataset(c.teacher) is not None:
+            return f"sha-{self.teacher.digest}"
+        return teacher_version(c.task, c.teacher)
 
     def _learner(self) -> Learner:
         return build_learner(self.config, self.env, self.keys)
@@ -242,12 +299,14 @@ class Run:
         return evaluate(env, policy, episodes, seed=self.config.seed, description=label,
                         show_progress=self.show_progress)
 
-    def _teacher_success(self, acting: str = "mode") -> EvalResult:
+    def _teacher_success(self, acting: str = "mode") -> EvalResult | None:
         """The teacher under the same evaluation (same seeds and episodes, its mode arm and
-        the gripper by ``CONTROLLERS[acting]``), cached."""
+        the gripper by ``CONTROLLERS[acting]``), cached; None for a run without a teacher."""
         c = self.config
+        if self.teacher is None:
+            return None
         rule = CONTROLLERS[acting]
-        cache = None if self.custom_env or self.custom_teacher else (
+        cache = None if self.custom_env or self.custom_teacher or bc_dataset(c.teacher) is not None else (
             Path(c.dataset_cache)
             / f"teacher-eval-{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}"
               f"{'' if rule == 'argmax' else '-' + rule}-m{c.eval_episodes}-s{c.seed}.json")
@@ -270,6 +329,8 @@ class Run:
             return json.loads((self.out / RESULT).read_text())
         for message in self.config.ignored_settings().values():  # one line each, and the run goes on
             warnings.warn(message, IgnoredSetting, stacklevel=3)
+        if self.fitted:
+            print(f"{self.out}: {fitted_line(self.fitted)}", flush=True)
         start = time.time()
         spec, limit = self._check_before_collecting()
         s = self._open(spec, limit, self._teacher_episodes(spec), start)
@@ -288,18 +349,24 @@ class Run:
         an end never finishes), before any robot time is spent; the teacher data's spec."""
         c = self.config
         obs0, _ = self.env.reset(seed=c.seed)
-        check_teacher(self.teacher, self.env, obs0)
+        if self.teacher is not None:
+            check_teacher(self.teacher, self.env, obs0)
         limit = episode_limit(self.env)
-        version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
-        return dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version), limit
+        spec = dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, self._teacher_version())
+        return spec if c.demonstrations is None else {**spec, "demonstrations": c.demonstrations}, limit
 
     def _teacher_episodes(self, spec: dict[str, Any]) -> list[dict]:
-        """The run's n_offline teacher episodes (data D), collected into the shared store as needed."""
+        """The run's n_offline teacher episodes (data D): collected into the shared store as
+        needed, or the first demonstrations imported into the run's own, relabelled by its teacher."""
         c = self.config
         if not c.n_offline:
             return []
-        store = collect_into_store(EpisodeStore(self.teacher_data_dir(), spec), self.collect_env, self.teacher,
-                                   c.n_offline, c.seed, self.show_progress)
+        store = EpisodeStore(self.teacher_data_dir(), spec)
+        if c.demonstrations is not None:
+            store = import_demonstrations(store, c.demonstrations, self.teacher, c.n_offline, self.action_bounds,
+                                          self.show_progress)
+        else:
+            store = collect_into_store(store, self.collect_env, self.teacher, c.n_offline, c.seed, self.show_progress)
         # The first n_offline slots: a store shared by concurrent runs may hold one more.
         return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
 
@@ -327,7 +394,7 @@ class Run:
         state, progress = self._restore(learner)
         recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
-                        "gradient_steps": progress.gradient_steps})
+                        "gradient_steps": progress.gradient_steps, **({"fitted": self.fitted} if self.fitted else {})})
         # Past every stored episode's index (a serial run's are its slots), so no reset seed is used twice.
         next_index = 1 + max((meta.get("index", slot) for slot, (_, meta) in zip(online_store.indices(), stored)),
                              default=-1)
@@ -510,7 +577,8 @@ class Run:
     def _batch(self, s: _Session, step: int) -> tuple[dict[str, Any], jax.Array]:
         """Gradient step ``step``'s batch and PRNG key, each a function of the seed and the step."""
         c = self.config
-        batch = s.sampler.sample(np.random.default_rng([c.seed, step]), c.batch_size, c.n_step, c.discount,
+        n_step = c.n_step if self.method.needs_critic else 1  # the n-step returns feed the critic alone
+        batch = s.sampler.sample(np.random.default_rng([c.seed, step]), c.batch_size, n_step, c.discount,
                                  reward_key=self.method.reward_key, step=step)
         batch = {**batch, "obs": self.student_obs(batch["obs"]), "next_obs": self.student_obs(batch["next_obs"])}
         return batch, jax.random.PRNGKey(c.seed * 7919 + step)
@@ -596,6 +664,23 @@ class Run:
             raise ConfigError(f"{path} and {self.out / PROGRESS} disagree on the gradient steps; delete both to "
                               "restart the learner (collected episodes are kept)")
         return state, progress
+
+
+def bc_teacher_config(config: RunConfig, episodes: int, dataset: str) -> RunConfig:
+    """The run that makes the teacher of ``teacher='bc:DATASET'``: BC, without a teacher, on all
+    ``episodes`` episodes of the demonstrations ``dataset``, with the student's task,
+    observations, seed, network and its optimiser, batch size, offline updates and the
+    evaluation settings of an offline method."""
+    run = dataclasses.replace(config.run, method="bc", teacher=NO_TEACHER, demonstrations=dataset, budget=episodes,
+                              offline_fraction=1.0)
+    training = TrainingConfig(batch_size=config.batch_size, offline_updates=config.offline_updates,
+                              student_previous_action=config.student_previous_action)
+    learner = LearnerConfig(network=config.learner.network, actor_lr=config.actor_lr,
+                            max_grad_norm=config.max_grad_norm)
+    online = EvaluationConfig()  # the settings of student episodes, which BC has none of
+    evaluation = dataclasses.replace(config.evaluation, eval_every=online.eval_every,
+                                     checkpoint_every=online.checkpoint_every)
+    return RunConfig(run=run, training=training, learner=learner, evaluation=evaluation)
 
 
 def train(config: RunConfig, out: str | Path, env: gym.Env | None = None, teacher: Teacher | None = None,

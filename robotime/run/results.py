@@ -34,16 +34,23 @@ def deployed_controller(deploy: str, layout: ActionLayout) -> str:
 
 
 def controller_fields(deployed: str, students: Mapping[str, EvalResult],
-                      teachers: Mapping[str, EvalResult]) -> dict[str, Any]:
-    """The result fields of the deterministic controllers' evaluations (module docstring)."""
+                      teachers: Mapping[str, EvalResult | None]) -> dict[str, Any]:
+    """The result fields of the deterministic controllers' evaluations (module docstring); a
+    teacher's are None in a run without one (on demonstrations alone)."""
+    def success(result: EvalResult | None) -> float | None:
+        return None if result is None else result.success
+
+    def ci95(result: EvalResult | None) -> list[float] | None:
+        return None if result is None else list(result.ci95)
+
     fields: dict[str, Any] = {"result_format": RESULT_FORMAT, "deployed": deployed}
     for name, student in students.items():
         fields |= {f"final_{name}_success": student.success, f"final_{name}_ci95": list(student.ci95),
-                   f"teacher_{name}_success": teachers[name].success, f"teacher_{name}_ci95": list(teachers[name].ci95)}
+                   f"teacher_{name}_success": success(teachers[name]), f"teacher_{name}_ci95": ci95(teachers[name])}
     student, teacher = students[deployed], teachers[deployed]
     return {**fields, "final_success": student.success, "success_ci95": list(student.ci95),
             "final_any_step_success": student.any_step_success,
-            "teacher_success": teacher.success, "teacher_ci95": list(teacher.ci95)}
+            "teacher_success": success(teacher), "teacher_ci95": ci95(teacher)}
 
 
 def redeploy(result: dict[str, Any], deployed: str) -> dict[str, Any]:
