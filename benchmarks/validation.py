@@ -14,14 +14,17 @@
 Every return is a deterministic policy's mean over the same 10 episodes (reset seeds
 10000-10009). Per run, ``<out>/<comparison dir>/<library>[-method]-s<seed>.json`` holds the
 figures (online runs: with the return of every training episode against the environment
-steps before it, plotted in ``<out>/<task>.png``); ``<out>/summary.json`` has one entry per
-comparison: task, setting, robotime's figure, the peer's, the seeds. A finished run is read
-back, not trained again. Needs the ``bench`` extra (see benchmarks/d3rlpy_baseline.py).
+steps before it, plotted in ``<out>/<task>.png``, and the ``n_step`` the run took);
+``<out>/summary.json`` has one entry per comparison: task, setting, robotime's figure, the peer's,
+the seeds. An online entry named by the task alone is robotime with its defaults (for these dense
+rewards, one-step TD targets: robotime/run/env_defaults.py), one named ``<task>,<field>=<value>``
+with a setting given. A finished run is read back, not trained again. Needs the ``bench`` extra
+(see benchmarks/d3rlpy_baseline.py).
 
-    python benchmarks/validation.py --task Pendulum-v1 --seeds 0 1 2 --set n_step=1  # one-step targets, as SAC's
-    python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2 --set n_step=1
-    python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2  # robotime's default 5-step targets
-    python benchmarks/validation.py --task Reacher-v5 --seeds 0 --set mpo_epsilon_mean=0.01  # a variant
+    python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2  # robotime's defaults
+    python benchmarks/validation.py --task Pendulum-v1 --seeds 0 1 2
+    python benchmarks/validation.py --task Reacher-v5 --seeds 0 1 2 --set n_step=5  # the paper's 5-step targets
+    python benchmarks/validation.py --task Reacher-v5 --seeds 0 --set mpo_epsilon_mean=0.01 n_step=5  # a variant
     python benchmarks/validation.py --comparison offline --seeds 0 1 2
     python benchmarks/validation.py --comparison kickstart --seeds 0 1 2
 """
@@ -100,6 +103,7 @@ def robotime_mpo(task: str, seed: int, episodes: int, out: Path, **changed: Any)
     curve = training_curve([(len(e["actions"]), float(np.sum(e["rewards"]))) for e, _ in episodes])
     policy = load_policy(out / "run", env=gym.make(task))  # acts in the task's own action bounds
     return {"library": "robotime", "method": "mpo", "env_steps": curve[-1][0] + len(episodes[-1][0]["actions"]),
+            "n_step": RunConfig.load(out / "run" / "config.json").n_step,  # given, or fitted to the reward
             "wall_seconds": result["wall_seconds"], "curve": curve,
             "final_return": evaluation_return(policy.act, task)}
 
@@ -127,8 +131,9 @@ def d3rlpy_sac(task: str, seed: int, env_steps: int) -> dict[str, Any]:
 
 
 # Offline RL on data whose answer is known: the good episodes are robotime MPO's seed-0 Pendulum
-# policy (the online comparison's run) acting by sampling; the bad ones are uniformly random.
-OFFLINE = {"task": "Pendulum-v1", "good": 25, "random": 100, "updates": 10_000}
+# policy with 5-step targets (the online comparison's run of that setting) acting by sampling; the
+# bad ones are uniformly random.
+OFFLINE = {"task": "Pendulum-v1", "good": 25, "random": 100, "updates": 10_000, "good_n_step": 5}
 # Kickstarting: DAgger from examples/gymnasium_reacher.py's Jacobian-transpose teacher, all
 # student episodes, one gradient step per environment step.
 KICKSTART = {"task": "Reacher-v5", "budget": 100, "updates_per_step": 1.0}
@@ -263,8 +268,10 @@ def online(task: str, seeds: list[int], episodes: int, out: Path, changed: dict[
               f"after {ours['env_steps']} environment steps")
     plot(name, runs, out / f"{name}.png")
     finals = {lib: [r["final_return"] for r in runs if r["library"].startswith(lib)] for lib in ("robotime", "d3rlpy")}
+    n_steps = sorted({r["n_step"] for r in runs if "n_step" in r})  # runs from before they recorded it have none
     write_summary(out, name, {"task": task, "setting": f"online RL, {ours['env_steps']} environment steps, "
                               "deterministic return over 10 episodes", "robotime": float(np.mean(finals["robotime"])),
+                              **({"robotime_n_step": n_steps[0]} if len(n_steps) == 1 else {}),
                               "peer": float(np.mean(finals["d3rlpy"])), "peer_name": f"d3rlpy {D3RLPY_VERSION} SAC",
                               "seeds": seeds, "robotime_per_seed": finals["robotime"],
                               "peer_per_seed": finals["d3rlpy"]})
@@ -275,9 +282,10 @@ def offline(seeds: list[int], out: Path) -> None:
     task = OFFLINE["task"]
     task_dir = out / f"offline-{task}"
     task_dir.mkdir(parents=True, exist_ok=True)
-    good_run = out / task / "s0" / "run"
+    good_dir = out / f"{task},n_step={OFFLINE['good_n_step']}" / "s0"
+    good_run = good_dir / "run"
     if not (good_run / "result.json").exists():
-        robotime_mpo(task, 0, TASKS[task]["episodes"], out / task / "s0")
+        robotime_mpo(task, 0, TASKS[task]["episodes"], good_dir, n_step=OFFLINE["good_n_step"])
     good = load_policy(good_run)
     finals: dict[str, list[float]] = {"crr": [], "bc": [], "d3rlpy": []}
     for seed in seeds:
