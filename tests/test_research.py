@@ -171,6 +171,15 @@ def test_critic_choice(diagnostics, variant_run, capsys):
         assert 0.0 <= row[name] <= row[name + "_any_step"] <= 1.0 and 0.0 <= row[name + "_teacher_taken"] <= 1.0
 
 
+def test_stack_loss_sorts_a_teachers_and_a_runs_episodes(diagnostics, variant_run, tmp_path):
+    module = diagnostics("stack_loss")
+    for source in (["--teacher", "generalist", "--triplet", 2], ["--run", variant_run]):
+        run_main(module, [*source, "--episodes", 1, "--out", tmp_path / "loss.json"])
+        row = json.loads((tmp_path / "loss.json").read_text())
+        ends = row["never_stacked"] + sum(kind["episodes"] for kind in row["lost"].values())
+        assert row["episodes"] == 1 and ends + round(row["success"]) == 1
+
+
 def test_every_diagnostic_has_a_smoke_test():
     tested = {name.split('"')[0] for name in Path(__file__).read_text().split('diagnostics("')[1:]}
     assert {p.stem for p in DIAGNOSTICS.glob("*.py")} <= tested
