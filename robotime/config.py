@@ -44,8 +44,14 @@ class RunSpec:
 
     task: str = setting("ministack", "the task (ministack, rgb-stacking)")
     triplet: str = setting("1", "the object triplet (1-5, train, heldout)")
+    env: str = setting("", "an environment of one's own instead of the task: a registered Gymnasium id "
+                           "(InvertedPendulum-v5) or module:attribute, a callable returning a gymnasium.Env (the "
+                           "module on sys.path or a file, my_envs.py:make)")
+    env_kwargs: str = setting("{}", "the env entry's keyword arguments, a JSON object (gymnasium.make's, "
+                                    "max_episode_steps among them, or the callable's)")
     teacher: str = setting("generalization", "a teacher name (mastery, generalization; on ministack also the "
-                                             "learned generalist) or the path of a policy file or run directory")
+                                             "learned generalist), the path of a policy file or run directory, "
+                                             "or module:attribute, a teacher of one's own")
     method: str = setting("r-crr", "the method, a row of the method table")
     budget: int = setting(300, "N: episodes of robot time, offline (teacher) and online (student)")
     offline_fraction: float = setting(0.5, "p: round(p N) teacher episodes, the rest the student's")
@@ -57,6 +63,20 @@ class RunSpec:
     def __post_init__(self) -> None:
         object.__setattr__(self, "triplet", str(self.triplet))
         check_choices(self)
+        try:
+            kwargs = json.loads(self.env_kwargs)
+        except ValueError:
+            kwargs = None
+        if not isinstance(kwargs, dict):
+            raise bad(self, "env_kwargs", "must be a JSON object of keyword arguments, e.g. '{\"max_episode_steps\": "
+                                          "100}'")
+        object.__setattr__(self, "env_kwargs", json.dumps(kwargs, sort_keys=True))  # one spelling per value
+        if not self.env and kwargs:
+            raise bad(self, "env_kwargs", "keyword arguments of an env entry: give the env too")
+        if self.env and (self.task, self.triplet) != (RunSpec.task, RunSpec.triplet):
+            name = "task" if self.task != RunSpec.task else "triplet"
+            raise bad(self, name, f"picks a built-in task's environment, and env={self.env!r} names the "
+                                  f"environment instead: leave {name} unset")
         if self.method not in METHODS:
             raise bad(self, "method", f"unknown method; choose one of {sorted(METHODS)}")
         if self.budget < 1:
@@ -65,6 +85,23 @@ class RunSpec:
             raise bad(self, "offline_fraction", "must lie in [0, 1]")
         if self.image_size < 1:
             raise bad(self, "image_size", "must be a positive integer")
+
+    @property
+    def env_keywords(self) -> dict[str, Any]:
+        """The env entry's keyword arguments (``env_kwargs``) as a dict."""
+        return json.loads(self.env_kwargs)
+
+    def source(self) -> dict[str, Any]:
+        """What the run acts on, as the files it writes record it: the env entry and its keyword
+        arguments, or the built-in task and triplet; and the teacher."""
+        if self.env:
+            return {"env": self.env, "env_kwargs": self.env_keywords, "teacher": self.teacher}
+        return {"task": self.task, "triplet": self.triplet, "teacher": self.teacher}
+
+    def omitted(self) -> tuple[str, ...]:
+        """The settings ``config.json`` leaves out as not what ran: a run on an env of its own has
+        no task or triplet."""
+        return ("task", "triplet") if self.env else ()
 
     @property
     def n_offline(self) -> int:
@@ -238,12 +275,23 @@ BEFORE_FIELD: dict[str, Any] = {
     "deploy": "auto",
     # changes no training: the loss-logging interval, fixed at 200 before
     "log_every": 200,
+    # runs on robotime's own tasks alone before an env of one's own could be named
+    "env": "", "env_kwargs": "{}",
 }
 # Settings that change nothing a run learns or reports (its logging): a stored config written
 # before one existed is read with its BEFORE_FIELD value, not refused.
 BOOKKEEPING = ("log_every",)
 _KIND_WORDS = {int: "an integer", float: "a number", str: "a string", bool: "true or false",
                tuple: "a sequence of layer sizes"}
+
+
+def describe_source(source: dict[str, Any]) -> str:
+    """The environment of a run's ``RunSpec.source()`` in words: its env entry (with its keyword
+    arguments), or its task and triplet."""
+    if "env" in source:
+        kwargs = source.get("env_kwargs") or {}
+        return source["env"] + (f" {json.dumps(kwargs, sort_keys=True)}" if kwargs else "")
+    return f"{source.get('task', '?')} triplet {source.get('triplet', '?')}"
 
 
 def setting_groups() -> dict[str, tuple[str, ...]]:
@@ -418,10 +466,15 @@ class RunConfig:
         return rule is None or rule[1](self.method_row())
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``format`` and one object per part, without the parts this method has no use for."""
+        """The ``format`` and one object per part, without the parts this method has no use for
+        (nor the task and triplet of a run on an env of its own, ``RunSpec.omitted``)."""
+        omitted = self.run.omitted()
+
         def part_dict(part: Any, path: tuple[str, ...]) -> dict[str, Any]:
             out = {}
             for f in dataclasses.fields(part):
+                if f.name in omitted:
+                    continue
                 value = getattr(part, f.name)
                 if dataclasses.is_dataclass(value) and not f.metadata.get("derived"):
                     if self._used((*path, f.name)):
@@ -486,7 +539,11 @@ def _flatten(data: dict[str, Any], source: str) -> dict[str, Any]:
 
 
 def _omitted_settings(data: dict[str, Any]) -> Iterator[str]:
-    """The settings of the method-dependent parts that a format-3 file leaves out."""
+    """The settings of the method-dependent parts that a format-3 file leaves out, and the task
+    and triplet of a run on an env of its own (``RunSpec.omitted``)."""
+    run = data.get("run")
+    if isinstance(run, dict) and run.get("env"):
+        yield from RunSpec(env=run["env"]).omitted()
     for path in _METHOD_PARTS:
         obj: Any = data
         for name in path:
