@@ -139,13 +139,15 @@ def mixed_quality_store(out: Path, good_policy: Any, seed: int) -> tuple[Path, A
     (robotime reads a run's teacher episodes from ``<run>/offline`` when it was given its own
     environment), and the environment it was collected in."""
     from robotime.run.actors import rollout, teacher_actor
-    from robotime.run.collect import dataset_spec
+    from robotime.run.collect import SOURCE_KEYS, dataset_spec
     from robotime.run.contract import check_env
+    from robotime.run.sources import recorded
 
-    env, base = check_env(gym.make(OFFLINE["task"])), RunConfig()
-    spec = dataset_spec(base.task, base.triplet, base.teacher, seed, env, "custom")  # what the run expects
+    env = check_env(gym.make(OFFLINE["task"]))
+    source = recorded(RunConfig(), env, good_policy).run.source()  # what the run records of these objects
+    spec = dataset_spec(source, seed, env, "custom")  # what the run expects
     store = EpisodeStore(out / "offline", spec)
-    meta = {"task": spec["task"], "triplet": spec["triplet"], "teacher": spec["teacher"], "policy": "teacher"}
+    meta = {**{k: spec[k] for k in SOURCE_KEYS if k in spec}, "policy": "teacher"}
     rng, layout = np.random.default_rng(0), ActionLayout(int(env.action_space.shape[0]), gripper=False)
 
     def uniform(obs: dict[str, np.ndarray]) -> tuple[np.ndarray, ActionDistribution]:

@@ -27,9 +27,9 @@ A policy file is one flax-msgpack dictionary: the format name and version, the a
 weights, its network sizes, the observation spec it reads (keys, per-step shapes and
 dtypes of the network's inputs), the observation normaliser, what it sees of its
 previous action, the action layout, the environment's action bounds, and where it came
-from (method, task, triplet, teacher, seed). ``policy.digest`` hashes what decides its
-behaviour in its own units (weights, spec, normaliser, sizes; not the bounds): teacher
-datasets and evaluations are cached under it.
+from (method, the task and triplet or the env entry with its keyword arguments, teacher,
+seed). ``policy.digest`` hashes what decides its behaviour in its own units (weights, spec,
+normaliser, sizes; not the bounds): teacher datasets and evaluations are cached under it.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from robotime.agents.networks import Actor, NetworkConfig, ObsField, ObsSpec, du
 from robotime.data.normalization import ObsNormalizer
 from robotime.distributions import STACKING, ActionDistribution, ActionLayout
 from robotime.gripper import DeterministicController
-from robotime.config import RunConfig
+from robotime.config import RunConfig, describe_source
 from robotime.run.contract import read_action_bounds
 from robotime.run.student import student_view
 from robotime.spaces import PREVIOUS_ACTION, STATE_KEY, action_layout, continuous_bounds
@@ -115,8 +115,7 @@ class Policy:
         return student_view(seen, list(seen), self.normalizer, self.previous_action), single
 
     def _trained_on(self) -> str:
-        s = self.source
-        return f"{s.get('task', '?')} triplet {s.get('triplet', '?')}" if s else "an unknown task"
+        return describe_source(self.source) if self.source else "an unknown task"
 
     def _normalised(self, obs: Mapping[str, Any]) -> ActionDistribution:
         inputs, single = self._inputs(obs)
@@ -298,8 +297,7 @@ class Policy:
             raise PolicyError(f"{needed[1]} is not a readable learner checkpoint ({err!r}); train the run again "
                               "or resume it to write a new one") from None
         spec = tuple(ObsField(k, tuple(shape), dtype) for k, shape, dtype in learner["obs"])
-        source = {"method": config.method, "task": config.task, "triplet": config.triplet,
-                  "teacher": config.teacher, "seed": config.seed, "budget": config.budget,
+        source = {"method": config.method, **config.run.source(), "seed": config.seed, "budget": config.budget,
                   "gradient_steps": steps, "run": str(run_dir)}
         layout = ActionLayout.from_json(learner["action"]) if "action" in learner else STACKING
         try:

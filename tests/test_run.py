@@ -498,7 +498,9 @@ def test_an_environment_with_only_a_reward_and_is_success_gets_the_rest_from_the
 
     result = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "run",
                    env=TimeLimit(Plain(), 8), teacher=_Still(ActionLayout(4, gripper=False)), show_progress=False)
-    assert (result["task"], result["triplet"], result["teacher"]) == ("Plain", None, "_Still")  # what ran, not ministack
+    assert (result["task"], result["triplet"], result["teacher"]) == ("Plain", None, "<_Still>")  # what ran, not ministack
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())["run"]
+    assert (stored["env"], stored["teacher"]) == ("<Plain>", "<_Still>") and "task" not in stored  # objects, by name
     episode = EpisodeStore(tmp_path / "run" / "offline").load(0)[0]
     assert list(episode["rewards"]) == [0, 0, 1, 1, 1, 1, 1, 1]  # the sparse reward is the env's reward
     assert list(episode["shaped_rewards"]) == list(episode["rewards"])  # and the shaped one, without its own
@@ -554,4 +556,4 @@ def test_a_run_stores_the_support_it_derived_and_a_user_env_without_a_reward_ran
     result = train(given, tmp_path / "given", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False,
                    task_name="my-arm")
     assert RunConfig.load(tmp_path / "given" / "config.json").critic_v_min == -5.0
-    assert (result["task"], result["teacher"]) == ("my-arm", "_Still")  # the name the user gave
+    assert (result["task"], result["env"], result["teacher"]) == ("my-arm", "<my-arm>", "<_Still>")  # the user's name

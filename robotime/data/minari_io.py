@@ -17,8 +17,9 @@ What goes where:
 - episode metadata: ``robotime_meta`` (the episode's meta as JSON) and ``seed`` when
   the meta has an integer seed; dataset metadata: ``robotime_spec`` (the store spec);
 - the environment spec of the built-in tasks (``robotime/MiniStack-v0``,
-  ``robotime/RGBStacking-v0`` with the store's triplet, observations and sparse reward), so
-  that ``dataset.recover_environment()`` builds the environment the episodes came from.
+  ``robotime/RGBStacking-v0`` with the store's triplet, observations and sparse reward), or
+  of the store's env entry (``entry_env_spec``), so that ``dataset.recover_environment()``
+  builds the environment the episodes came from.
 
 ``import_minari`` reads such a dataset back into an episode store, exactly: every step's
 teacher distribution travels in the infos, so the imported episodes are teacher data D as
@@ -33,6 +34,7 @@ or ``pyarrow`` for "arrow"/"parquet" (``minari[arrow]``; not exercised by the te
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -44,6 +46,7 @@ import numpy as np
 from minari.data_collector import EpisodeBuffer
 
 from robotime.data.episodes import DIST_KEYS, EpisodeStore, StoreError
+from robotime.entries import check_env_entry, is_object_name, object_error, portable_entry, split_entry
 from robotime.distributions import PARAM_KEYS, ActionLayout
 
 INFO_STEP_KEYS = ("shaped_rewards", "success", "discounts")
@@ -65,9 +68,30 @@ TASK_ENVS = {"ministack": ("robotime/MiniStack-v0", "robotime.tasks.ministack.en
              "rgb-stacking": ("robotime/RGBStacking-v0", "robotime.tasks.rgb_stacking.env:RGBStackingEnv")}
 
 
+def entry_env_spec(entry: str, kwargs: Mapping[str, Any]) -> gym.envs.registration.EnvSpec:
+    """The gymnasium spec that builds the environment an env entry names (``robotime.entries``):
+    a Gymnasium id's registered spec with the entry's keyword arguments (``max_episode_steps`` its
+    time limit), or for ``module:attribute`` one that calls ``robotime.entries.make_entry_env``
+    (a file's path made absolute), so that the module is found as robotime finds it."""
+    if is_object_name(entry):
+        raise object_error(entry, "env")
+    kwargs = dict(kwargs)
+    if split_entry(entry) is None:
+        check_env_entry(entry)
+        registered = gym.spec(entry)
+        limit = kwargs.pop("max_episode_steps", registered.max_episode_steps)
+        return dataclasses.replace(registered, kwargs={**registered.kwargs, **kwargs}, max_episode_steps=limit)
+    return gym.envs.registration.EnvSpec(id=split_entry(entry)[1].split(".")[-1],
+                                         entry_point="robotime.entries:make_entry_env",
+                                         kwargs={"entry": portable_entry(entry), "kwargs": kwargs})
+
+
 def env_spec(spec: Mapping[str, Any]) -> gym.envs.registration.EnvSpec | None:
-    """The gymnasium spec of the built-in environment a store's episodes came from (None
-    for a user's environment): its triplet, the store's observations and the sparse reward."""
+    """The gymnasium spec of the environment a store's episodes came from: its env entry's
+    (``entry_env_spec``), or a built-in task's with its triplet, the store's observations and
+    the sparse reward; None for a store that names neither."""
+    if "env" in spec:
+        return entry_env_spec(spec["env"], spec.get("env_kwargs") or {})
     if spec.get("task") not in TASK_ENVS:
         return None
     env_id, entry_point = TASK_ENVS[spec["task"]]
@@ -130,6 +154,8 @@ def export_minari(
     store_dir: str | os.PathLike[str],
     dataset_id: str,
     *,
+    env: str | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
     minari_root: str | os.PathLike[str] | None = None,
     data_format: str = "hdf5",
     jpeg_encoding: bool = False,
@@ -145,12 +171,15 @@ def export_minari(
     ``~/.minari/datasets``); load the result with ``minari.load_dataset(dataset_id)``
     under the same root. Dataset episode i is the store's i-th completed slot (slots
     still in progress or partial are left out). Episodes are written one at a time, so
-    memory stays at one episode.
+    memory stays at one episode. ``env`` (an env entry, with ``env_kwargs``) names the
+    environment the dataset recovers in place of the store's own, for a store whose env was an
+    object given in Python or whose entry no longer imports.
     """
     store = EpisodeStore(store_dir)
     if len(store) == 0:
         raise ValueError(f"{store_dir}: the store holds no completed episode; nothing to export")
     spec = store.spec
+    recovered = entry_env_spec(env, env_kwargs or {}) if env else env_spec(spec)
     metas: list[str] = []
 
     def buffers() -> Iterator[EpisodeBuffer]:
@@ -163,15 +192,14 @@ def export_minari(
         dataset = minari.create_dataset_from_buffers(
             dataset_id,
             [next(stream)],
-            env=env_spec(spec),
+            env=recovered,
             observation_space=observation_space(spec["obs"]),
             action_space=action_space(store.layout),
             algorithm_name=f"robotime:{spec.get('teacher', 'unknown')}",
             author=author,
             author_email=author_email,
             code_permalink=code_permalink,
-            description=description
-            or f"robotime episodes of task {spec.get('task')!r}, triplet {spec.get('triplet')!r}",
+            description=description or f"robotime episodes of {_source_words(spec)}",
             data_format=data_format,
             jpeg_encoding=jpeg_encoding,
         )
@@ -180,6 +208,13 @@ def export_minari(
         dataset.storage.update_episode_metadata(({"robotime_meta": m} for m in metas), range(len(metas)))
         dataset.storage.update_metadata({"robotime_spec": spec})
         return minari.load_dataset(dataset_id)
+
+
+def _source_words(spec: Mapping[str, Any]) -> str:
+    """What a store's episodes were collected on, in words."""
+    if "env" in spec:
+        return f"env {spec['env']!r}" + (f" with {json.dumps(spec['env_kwargs'])}" if spec.get("env_kwargs") else "")
+    return f"task {spec.get('task')!r}, triplet {spec.get('triplet')!r}"
 
 
 def _load(dataset_id: str) -> tuple[minari.MinariDataset, dict[str, Any]]:

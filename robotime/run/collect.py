@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -12,11 +13,13 @@ from robotime.data.episodes import EpisodeStore, episode_success, layout_spec, o
 from robotime.progress import progress_bar
 from robotime.spaces import action_layout
 from robotime.run.actors import rollout, teacher_actor
-from robotime.tasks.registry import make_env
+from robotime.config import RunSpec
+from robotime.run.contract import check_env
+from robotime.run.sources import source_env, source_teacher, teacher_version_of
 from robotime.teachers.base import Teacher, check_teacher
-from robotime.teachers.registry import make_teacher, teacher_version
 
 OBS_MODE_OF_DATA = {"state": "state", "vision": "both"}  # vision students keep the teacher's privileged state
+SOURCE_KEYS = ("task", "triplet", "env", "env_kwargs", "teacher")  # what a store's episodes record of their source
 
 
 def episode_seed(seed: int, slot: int) -> int:
@@ -32,7 +35,7 @@ def collect_into_store(store: EpisodeStore, env: gym.Env, teacher: Teacher, epis
     if partial:
         print(f"collect: {len(partial)} episode(s) in {store.directory} were cut off mid-collection; collecting them again")
     spec = store.spec
-    meta = {"task": spec.get("task"), "triplet": spec.get("triplet"), "teacher": spec.get("teacher"), "policy": "teacher"}
+    meta = {**{k: spec[k] for k in SOURCE_KEYS if k in spec}, "policy": "teacher"}
     with progress_bar(show_progress and len(store) < episodes) as bar:
         job = bar.add_task(f"teacher episodes -> {store.directory}", total=episodes, completed=min(len(store), episodes))
         checked = False
@@ -48,19 +51,21 @@ def collect_into_store(store: EpisodeStore, env: gym.Env, teacher: Teacher, epis
     return store
 
 
-def dataset_spec(task: str, triplet: str, teacher: str, seed: int, env: gym.Env, version: str) -> dict:
-    """The spec of a teacher dataset: what it was collected with (``version``: the
+def dataset_spec(source: dict[str, Any], seed: int, env: gym.Env, version: str) -> dict:
+    """The spec of a teacher dataset: what it was collected with (``source``: the run's
+    ``RunSpec.source()``, its task and triplet or its env entry, and its teacher; ``version``: the
     teacher's, ``robotime.teachers.registry.teacher_version``) and what it holds."""
-    return {"task": task, "triplet": str(triplet), "teacher": teacher, "teacher_version": version,
-            "policy": "teacher", "seed": seed,
+    source = {**source, "triplet": str(source["triplet"])} if "triplet" in source else source
+    return {**source, "teacher_version": version, "policy": "teacher", "seed": seed,
             "obs": obs_spec(env.observation_space), **layout_spec(action_layout(env))}
 
 
-def collect_teacher_episodes(task: str, triplet: str, teacher_name: str, episodes: int, out: str | Path,
-                             seed: int = 0, obs_mode: str = "state", image_size: int = 64,
+def collect_teacher_episodes(spec: RunSpec, episodes: int, out: str | Path,
                              show_progress: bool = True) -> EpisodeStore:
-    """Fill the store ``out`` with ``episodes`` episodes of a named teacher on a task."""
-    env = make_env(task, triplet, obs_mode=OBS_MODE_OF_DATA[obs_mode], image_size=image_size)
-    store = EpisodeStore(out, dataset_spec(task, triplet, teacher_name, seed, env,
-                                           teacher_version(task, teacher_name)))
-    return collect_into_store(store, env, make_teacher(task, teacher_name, triplet), episodes, seed, show_progress)
+    """Fill the store ``out`` with ``episodes`` episodes of the teacher of a run's ``spec``
+    (``RunConfig.run``: its task and triplet or env entry, teacher, observations and seed)."""
+    env = source_env(spec, OBS_MODE_OF_DATA[spec.obs_mode])
+    if spec.env:  # an env of one's own, read as runs read it (run/contract.py)
+        env = check_env(env)
+    store = EpisodeStore(out, dataset_spec(spec.source(), spec.seed, env, teacher_version_of(spec)))
+    return collect_into_store(store, env, source_teacher(spec), episodes, spec.seed, show_progress)

@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from robotime.config import RunConfig
+from robotime.config import ConfigError, RunConfig
 from robotime.run.collect import OBS_MODE_OF_DATA
 from robotime.teachers.registry import teacher_key
 
@@ -27,7 +27,12 @@ def store_name(task: str, triplet: str, teacher: str, data_mode: str, image_size
 
 
 def store_name_of_spec(spec: dict[str, Any]) -> str:
-    """The cache name under which a run finds the teacher dataset of store spec ``spec``."""
+    """The cache name under which a run finds the teacher dataset of store spec ``spec``; none for
+    a dataset of an env of one's own, whose runs keep their teacher episodes in their own directory."""
+    if "task" not in spec:
+        raise ConfigError(f"the dataset was collected on the env {spec.get('env')!r}, not a built-in task: a run on "
+                          "an env of its own keeps its teacher episodes in its own directory, not in a dataset "
+                          "cache; import it into <run>/offline with --out")
     images = [e["shape"] for e in spec["obs"].values() if len(e["shape"]) == 3]
     return store_name(spec["task"], str(spec["triplet"]), spec["teacher"], "both" if images else "state",
                       images[0][0] if images else RunConfig().image_size, spec["seed"])

@@ -32,6 +32,7 @@ loaded to act or evaluated again (``run.trained``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -69,11 +70,11 @@ from robotime.run.parallel import ActorPool, PublishedPolicy
 from robotime.run.recorder import Recorder
 from robotime.run.results import CONTROLLERS, controller_fields, deployed_controller
 from robotime.run.seeds import online_key, online_seed
+from robotime.run.sources import own_teacher, recorded, source_env, source_teacher, teacher_version_of
 from robotime.run.student import ProposalController, build_learner, student_actor, student_keys, student_view
 from robotime.spaces import action_layout, batch_obs
-from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, check_teacher
-from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
+from robotime.teachers.registry import teacher_key
 
 PROGRESS, RESULT = "progress.json", "result.json"
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
@@ -134,26 +135,31 @@ class Run:
     def __init__(self, config: RunConfig, out: str | Path, env: gym.Env | None = None,
                  teacher: Teacher | None = None, eval_env: gym.Env | None = None,
                  show_progress: bool = True, task_name: str | None = None, ray_address: str | None = None):
-        self.config, self.out, self.show_progress = config, Path(out), show_progress
+        self.out, self.show_progress = Path(out), show_progress
         self.task_name, self.ray_address = task_name, ray_address
         self.method: Method = config.method_row()
-        self.custom_env = env is not None
-        self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
+        config = recorded(config, env, teacher, task_name)  # objects under their entries (run/sources.py)
+        self.custom_env = bool(config.env)  # an env of one's own, object or entry
+        # A teacher of one's own: its data and evaluations stay in this run's directory.
+        self.custom_teacher = teacher is not None or own_teacher(config.run)
         if config.actors and (self.custom_env or self.custom_teacher):
-            raise ConfigError("actors build the run's environment and teacher in their own processes, which a "
-                              "user's env or teacher object cannot reach: use RunConfig.actors=0 with them")
-        check_names(config, task=not self.custom_env, teacher=not self.custom_teacher)
-        data_mode = OBS_MODE_OF_DATA[config.obs_mode]
+            raise ConfigError("actors build robotime's own tasks and teachers in their own processes; a run on an env "
+                              "or a teacher of one's own (an object or an entry) is serial: use RunConfig.actors=0 "
+                              "with them")
+        # A new run's teacher is checked before anything is built; a run loaded again builds it where
+        # first needed (the ``teacher`` property), so that acting or auditing its critic needs none.
+        check_names(config, task=env is None, teacher=teacher is None and not (self.out / "config.json").exists())
+        self._teacher = teacher
+        if env is None and config.env:  # an entry's env is one of one's own, as an object given is
+            env = source_env(config.run, OBS_MODE_OF_DATA[config.obs_mode])
         # A user's environment is checked against the contract (run/contract.py) before anything is collected.
-        self.env = check_env(env) if env is not None else make_env(
-            config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size, reward="sparse")
+        self.env = check_env(env) if env is not None else source_env(config.run, OBS_MODE_OF_DATA[config.obs_mode])
         self.action_bounds = action_bounds(env if env is not None else self.env)  # before check_env rescaled them
-        self.eval_env = check_env(eval_env) if eval_env is not None else (self.env if self.custom_env else make_env(
-            config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
+        self.eval_env = check_env(eval_env) if eval_env is not None else (
+            self.env if self.custom_env else source_env(config.run, config.obs_mode))
         self.config = config = critic_support(config, self.env)  # stored complete: a resume compares numbers
         # What the budget's episodes are collected on: the env at a robot's pace where one is set.
         self.collect_env = Paced(self.env, config.control_hz) if config.control_hz else self.env
-        self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
         self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
         if config.student_previous_action == "gripper" and not action_layout(self.env).gripper:
             raise ConfigError("student_previous_action='gripper' needs a gripper, and the environment's actions have "
@@ -161,6 +167,15 @@ class Run:
         self.deployed = deployed_controller(config.deploy, action_layout(self.env))
         self.normalizer: ObsNormalizer | None = None
         self._check_directory()
+
+    @functools.cached_property
+    def teacher(self) -> Teacher:
+        """The run's teacher: the object it was given, else the one its config names, built when
+        first needed."""
+        if self._teacher is not None:
+            return self._teacher
+        check_names(self.config, task=False)
+        return source_teacher(self.config.run)
 
     # -- set-up ----------------------------------------------------------------------
     def _check_directory(self) -> None:
@@ -254,7 +269,7 @@ class Run:
         if cache is not None and cache.exists():
             d = json.loads(cache.read_text())
             return EvalResult(d["success"], tuple(d["ci95"]), d["any_step_success"], d["episodes"])
-        env = self.env if self.custom_env else make_env(c.task, c.triplet, obs_mode="state")
+        env = self.env if self.custom_env else source_env(c.run, "state")
         result = evaluate(env, DeterministicController(self.teacher, rule), c.eval_episodes, seed=c.seed,
                           description=f"teacher{'' if rule == 'argmax' else ', ' + rule + ' gripper'}",
                           show_progress=self.show_progress)
@@ -290,8 +305,8 @@ class Run:
         obs0, _ = self.env.reset(seed=c.seed)
         check_teacher(self.teacher, self.env, obs0)
         limit = episode_limit(self.env)
-        version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
-        return dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version), limit
+        version = "custom" if self.custom_teacher else teacher_version_of(c.run)
+        return dataset_spec(c.run.source(), c.seed, self.env, version), limit
 
     def _teacher_episodes(self, spec: dict[str, Any]) -> list[dict]:
         """The run's n_offline teacher episodes (data D), collected into the shared store as needed."""
@@ -474,16 +489,15 @@ class Run:
         return result
 
     def _what_ran(self) -> dict[str, Any]:
-        """The task, triplet and teacher a result records: the config's, or for a user's own
-        environment the name the user gave, else its registered id, else its class, and for a
-        user's own teacher its name (a function's) or class."""
+        """What a result records of what ran: the config's source (``RunSpec.source``: the task
+        and triplet, or the env entry and its keyword arguments; the teacher), and for an env of
+        one's own a ``task`` in words, the name the user gave, else its registered id, else its class."""
         c = self.config
-        task = c.task
-        if self.custom_env:
-            spec = self.env.unwrapped.spec
-            task = self.task_name or (spec.id if spec is not None else type(self.env.unwrapped).__name__)
-        teacher = getattr(self.teacher, "__name__", type(self.teacher).__name__) if self.custom_teacher else c.teacher
-        return {"task": task, "triplet": None if self.custom_env else c.triplet, "teacher": teacher}
+        if not self.custom_env:
+            return c.run.source()
+        spec = self.env.unwrapped.spec
+        task = self.task_name or (spec.id if spec is not None else type(self.env.unwrapped).__name__)
+        return {"task": task, "triplet": None, **c.run.source()}
 
     # -- within the phases -----------------------------------------------------------
     def _train_until(self, s: _Session, target_steps: int) -> None:

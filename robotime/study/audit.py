@@ -36,6 +36,7 @@ from robotime.agents.methods import sample_prior
 from robotime.agents.networks import expected_q, sample_actions
 from robotime.data.episodes import EpisodeStore
 from robotime.progress import progress_bar
+from robotime.run.contract import episode_limit
 from robotime.spaces import batch_obs
 
 
@@ -69,11 +70,12 @@ def _stores(run: Any) -> list[EpisodeStore]:
 
 
 def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollouts: int = 4, seed: int = 0,
-              show_progress: bool = True) -> dict[str, Any]:
-    """Audit a trained run's critic (see the module docstring); the per-state records and a summary."""
+              show_progress: bool = True, env: Any = None, teacher: Any = None) -> dict[str, Any]:
+    """Audit a trained run's critic (see the module docstring); the per-state records and a summary.
+    ``env`` and ``teacher`` replace the run's own, as ``run.trained.load_trained`` takes them."""
     from robotime.run.trained import load_trained
 
-    run, learner, state = load_trained(run_dir)
+    run, learner, state = load_trained(run_dir, teacher=teacher, env=env)
     if not learner.method.needs_critic:
         raise ValueError(f"{run_dir} is a {learner.method.name} run, which has no critic to audit")
     stores = _stores(run)
@@ -127,7 +129,8 @@ def _rollout_return(run: Any, learner: Any, state: Any, seed: int, history: np.n
     env = run.env
     restore(env, seed, history, stored_obs)
     action, ret, discount = first, 0.0, 1.0
-    for step in range(env.unwrapped.episode_steps + 1):
+    limit = episode_limit(env)
+    for step in range(limit + 1):
         obs, reward, terminated, truncated, _ = env.step(action)
         ret += discount * float(reward)
         discount *= gamma
@@ -138,7 +141,7 @@ def _rollout_return(run: Any, learner: Any, state: Any, seed: int, history: np.n
             action = np.asarray(learner.mode_action(state.actor_params, student_obs)[0])
         else:
             action = np.asarray(learner.act(state.actor_params, student_obs, jax.random.fold_in(key, step))[0][0])
-    raise RuntimeError(f"an episode of {env} did not end within its {env.unwrapped.episode_steps} steps")
+    raise RuntimeError(f"an episode of {env} did not end within its {limit} steps")
 
 
 def summarise(records: list[dict]) -> dict[str, Any]:

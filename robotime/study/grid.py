@@ -18,12 +18,13 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from robotime.agents.methods import get_method
-from robotime.config import SETTINGS, ConfigError, RunConfig, setting_kind
+from robotime.config import SETTINGS, ConfigError, RunConfig, describe_source, setting_kind
 from robotime.presets import split_row
 from robotime.processes import WorkerDied, worker_pool
 from robotime.run.collect import collect_teacher_episodes
 from robotime.run.datasets import dataset_dir
 from robotime.run.loop import train
+from robotime.run.sources import own_teacher
 from robotime.run.names import check_names
 from robotime.study.ray_points import run_on_ray
 from robotime.study.report import load_result, mean_and_spread
@@ -106,12 +107,13 @@ def collect_datasets(configs: Iterable[RunConfig]) -> None:
     so that parallel runs never race to collect the same cache."""
     largest: dict[Path, RunConfig] = {}  # the runs of one store train on prefixes of its episodes
     for c in configs:
+        if c.env or own_teacher(c.run):  # a run on an env or teacher of its own collects into its directory
+            continue
         store_dir = dataset_dir(c)
         if c.n_offline and c.n_offline > (largest[store_dir].n_offline if store_dir in largest else 0):
             largest[store_dir] = c
     for store_dir, c in largest.items():
-        collect_teacher_episodes(c.task, c.triplet, c.teacher, c.n_offline, store_dir, seed=c.seed,
-                                 obs_mode=c.obs_mode, image_size=c.image_size)
+        collect_teacher_episodes(c.run, c.n_offline, store_dir)
 
 
 def _train_quietly(config: RunConfig, out: str) -> dict:
@@ -339,7 +341,9 @@ def plot_sweep(study: dict, results: list[dict], out: str | Path) -> None:
         ax.set_xlabel(param)
         ax.set_ylabel("success (mean ± sd over seeds)")
         ax.set_ylim(0, 1)
-        ax.set_title(f"{base.get('task', 'ministack')} triplet {base.get('triplet', '1')}, "
+        source = ({"env": base["env"], "env_kwargs": json.loads(base.get("env_kwargs", "{}"))} if base.get("env")
+                  else {"task": base.get("task", "ministack"), "triplet": base.get("triplet", "1")})
+        ax.set_title(f"{describe_source(source)}, "
                      f"{base.get('teacher', 'generalization')} teacher: {title}", fontsize=9)
         ax.legend(fontsize=8)
     fig.tight_layout()

@@ -4,8 +4,9 @@ The names ``mastery`` and ``generalization`` mean the same thing for every task:
 strong and a clearly weaker teacher (the paper's table 2). ``generalist`` is
 ministack's learned generalization teacher: one robotime policy trained on the
 ``train`` shapes only and run on the test triplets (``benchmarks/make_generalist.py``),
-shipped inside the package. Any other teacher string is a path to a policy file
-(``robotime export-policy``) or a trained run directory.
+shipped inside the package. ``module:attribute`` is a teacher of one's own (``robotime.entries``),
+and any other teacher string a path to a policy file (``robotime export-policy``) or a trained
+run directory; ``teacher_kind`` tells which.
 
 Those are read by ``robotime.policy``, a floor above the teachers: it registers its
 ``load_policy`` as this package's entry point ``policy`` in the group ``robotime.policy_loaders``
@@ -20,6 +21,7 @@ from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Callable
 
+from robotime.entries import is_object_name, load_attribute, object_error, split_entry
 from robotime.tasks.registry import check_task
 from robotime.teachers.base import Teacher
 from robotime.teachers.rgb_stacking_specialists import SpecialistTeacher
@@ -33,8 +35,36 @@ GENERALIST_FILE = Path(__file__).with_name("ministack_generalist.policy")
 RGB_GENERALIZATION_SPECIALIST = "5"
 
 
-def check_teacher_name(task: str, teacher: str) -> None:
-    """Fail with the choices when ``teacher`` is neither a name of ``task``'s nor a policy path."""
+def teacher_kind(teacher: str) -> str:
+    """What a teacher string names, the one place one is read: "name", a teacher of robotime's
+    tasks (``TEACHER_NAMES``); "object", a teacher object given in Python, recorded by its name
+    (``robotime.entries``); "entry", ``module:attribute``, a teacher of one's own; or "policy",
+    the path of a policy file or trained run directory."""
+    if teacher in TEACHER_NAMES:
+        return "name"
+    if is_object_name(teacher):
+        return "object"
+    if split_entry(teacher) is not None and not Path(teacher).exists():
+        return "entry"
+    return "policy"
+
+
+def check_teacher_name(task: str | None, teacher: str) -> None:
+    """Fail with the choices when ``teacher`` is neither a name of ``task``'s, nor an entry that
+    imports, nor a policy path; ``task`` None for an env of one's own, which has no named teachers."""
+    kind = teacher_kind(teacher)
+    if kind == "object":
+        raise object_error(teacher, "teacher")
+    if kind == "entry":
+        load_attribute(teacher, "teacher")
+        return
+    own = "module:attribute, a teacher of one's own"
+    if task is None:
+        if kind == "name" or not Path(teacher).exists():
+            raise ValueError(f"{teacher!r} is no teacher of an env of one's own (robotime's named teachers are its "
+                             f"tasks'): pass --teacher ENTRY, {own}, or the path of a policy file or run trained on "
+                             "that env")
+        return
     check_task(task)
     if teacher == "generalist" and task != "ministack":
         raise ValueError(f"the generalist teacher is ministack's; on {task} choose mastery or generalization, "
@@ -44,7 +74,7 @@ def check_teacher_name(task: str, teacher: str) -> None:
             raise ValueError(f"no policy file or run directory at {teacher}: give the path of a file that 'robotime "
                              f"export-policy' wrote or of a trained run directory, or a teacher name {TEACHER_NAMES}")
         raise ValueError(f"unknown teacher {teacher!r}: choose one of {TEACHER_NAMES}, or give the path of a policy "
-                         "file ('robotime export-policy') or of a trained run directory")
+                         f"file ('robotime export-policy') or of a trained run directory, or {own}")
 
 
 def policy_loader() -> Callable[[Path], Teacher]:
@@ -60,7 +90,7 @@ def policy_loader() -> Callable[[Path], Teacher]:
 def _policy_path(teacher: str) -> Path | None:
     if teacher == "generalist":
         return GENERALIST_FILE
-    return None if teacher in TEACHER_NAMES else Path(teacher)
+    return Path(teacher) if teacher_kind(teacher) == "policy" else None
 
 
 @lru_cache(maxsize=8)
@@ -68,11 +98,14 @@ def _policy_digest(path: Path, mtime: float) -> str:
     return policy_loader()(path).digest
 
 
-def teacher_version(task: str, name: str) -> str:
+def teacher_version(task: str | None, name: str) -> str:
     """What identifies the behaviour of a teacher: it keys the teacher datasets and
     evaluations that runs cache, so that a changed teacher never reuses old episodes. A
-    learned teacher's is a hash of its weights."""
+    learned teacher's is a hash of its weights; a teacher of one's own (an entry) is "custom",
+    and its episodes stay in its run's directory."""
     check_teacher_name(task, name)
+    if teacher_kind(name) == "entry":
+        return "custom"
     path = _policy_path(name)
     if path is not None:
         from robotime.agents.learner import CHECKPOINT_FILE  # here: a scripted teacher's caller needs no jax
@@ -89,12 +122,15 @@ def teacher_key(task: str, name: str) -> str:
     return f"{name if name in TEACHER_NAMES else 'policy'}-{teacher_version(task, name)}"
 
 
-def make_teacher(task: str, name: str, triplet: str) -> Teacher:
+def make_teacher(task: str | None, name: str, triplet: str | None) -> Teacher:
     """The teacher for a task and triplet: on rgb-stacking the mastery teacher is
     DeepMind's released specialist of the triplet and the generalization teacher the
     specialist of triplet 5 on every triplet; on ministack both are scripted, and the
-    generalist (or a policy path) is a learned robotime policy."""
+    generalist (or a policy path) is a learned robotime policy. An entry is the teacher it
+    imports, on any task or an env of one's own (``task`` None)."""
     check_teacher_name(task, name)
+    if teacher_kind(name) == "entry":
+        return load_attribute(name, "teacher")
     path = _policy_path(name)
     if path is not None:
         return policy_loader()(path)
