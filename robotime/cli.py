@@ -18,8 +18,12 @@ from robotime.config import TrainingDiverged
 from robotime.processes import WorkerDied
 
 
-TEACHER_HELP = ("mastery, generalization, generalist (ministack's learned one), or the path of a policy file "
-                "(robotime export-policy) or trained run directory")
+TEACHER_HELP = ("mastery, generalization, generalist (ministack's learned one), the path of a policy file "
+                "(robotime export-policy) or trained run directory, or module:attribute, a teacher of one's own "
+                "(the module on sys.path or a file: my_teachers.py:pd)")
+ENV_HELP = ("an environment of one's own instead of --task: a registered Gymnasium id (InvertedPendulum-v5) or "
+            "module:attribute, a callable returning a gymnasium.Env (the module on sys.path or a file: my_envs.py:make)")
+ENV_KWARGS_HELP = "the --env entry's keyword arguments, a JSON object (gymnasium.make's, max_episode_steps among them)"
 
 
 def _layer_sizes(text: str) -> tuple[int, ...]:
@@ -34,23 +38,45 @@ def _layer_sizes(text: str) -> tuple[int, ...]:
     return sizes
 
 
+def _add_env_args(p: argparse.ArgumentParser, instead: str = "") -> None:
+    """``--env ENTRY`` and ``--env-kwargs JSON``; ``instead``: what the env replaces, in words."""
+    p.add_argument("--env", default="", metavar="ENTRY", help=ENV_HELP + instead)
+    p.add_argument("--env-kwargs", default="{}", metavar="JSON", help=ENV_KWARGS_HELP)
+
+
 def _add_task_args(p: argparse.ArgumentParser, triplet_all: bool = False) -> None:
     p.add_argument("--task", default="ministack", help="task name (default: ministack)")
     p.add_argument("--triplet", default="1", help="object triplet: 1-5, train, heldout" + (", or all" if triplet_all else ""))
+    _add_env_args(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' resets (default 0)")
 
 
-def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | None = None, gripper: str = "argmax"):
+def _run_spec(args: argparse.Namespace, **settings: Any):
+    """The ``RunSpec`` of a command's --task, --triplet or --env, --env-kwargs and ``settings``."""
+    from robotime.config import RunSpec
+
+    where = {"env": args.env, "env_kwargs": args.env_kwargs} if args.env else {"task": args.task,
+                                                                              "triplet": args.triplet}
+    return RunSpec(**where, **settings)
+
+
+def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | None = None, gripper: str = "argmax",
+                   env: str = "", env_kwargs: str = "{}"):
     """A state environment and the teacher's deterministic controller on it (mode arm,
     the gripper by the ``robotime.gripper`` rule; picklable by name), or, with
-    ``sampled_seed``, actions sampled from its distribution by a generator of that seed."""
+    ``sampled_seed``, actions sampled from its distribution by a generator of that seed. With
+    ``env`` (an entry, with ``env_kwargs``) the environment is that one, read as runs read it
+    (``robotime.run.contract``), and ``task`` and ``triplet`` are not used."""
+    from robotime.config import RunSpec
     from robotime.gripper import DeterministicController
-    from robotime.tasks.registry import make_env
+    from robotime.run.contract import check_env
+    from robotime.run.sources import source_env, source_teacher
     from robotime.spaces import batch_obs
-    from robotime.teachers.registry import make_teacher
 
-    act = make_teacher(task, teacher, triplet)
-    env = make_env(task, triplet, obs_mode="state")
+    spec = (RunSpec(env=env, env_kwargs=env_kwargs, teacher=teacher) if env else
+            RunSpec(task=task, triplet=triplet, teacher=teacher))
+    act = source_teacher(spec)
+    env = check_env(source_env(spec, "state")) if env else source_env(spec, "state")
     if sampled_seed is None:
         return env, DeterministicController(act, gripper)
     rng = np.random.default_rng(sampled_seed)
@@ -58,17 +84,19 @@ def teacher_policy(task: str, teacher: str, triplet: str, sampled_seed: int | No
 
 
 def teacher_table(policy_for: Callable[[str], tuple[Any, Callable]], triplets: Sequence[str], episodes: int,
-                  seed: int = 0, workers: int = 1, label: str = "teacher", show_progress: bool = True) -> dict:
+                  seed: int = 0, workers: int = 1, label: str = "teacher", show_progress: bool = True,
+                  rows: str = "triplet") -> dict:
     """Success of a teacher's mode actions per triplet, ``{triplet: EvalResult.as_dict()}``,
     printing a line per triplet. ``policy_for(triplet) -> (env, policy)``; with ``workers``
-    > 1 it must be picklable (a ``functools.partial`` of a module-level function)."""
+    > 1 it must be picklable (a ``functools.partial`` of a module-level function). ``rows``
+    names what the rows are (an env entry's one row: "env")."""
     from functools import partial
 
     from robotime.run.evaluate import evaluate, evaluate_in_parallel
 
     per_triplet = {}
     for triplet in triplets:
-        description = f"{label} on triplet {triplet}"
+        description = f"{label} on {rows} {triplet}"
         if workers > 1:
             result = evaluate_in_parallel(partial(policy_for, triplet), episodes, seed=seed, workers=workers,
                                           description=description, show_progress=show_progress)
@@ -77,7 +105,7 @@ def teacher_table(policy_for: Callable[[str], tuple[Any, Callable]], triplets: S
             result = evaluate(env, policy, episodes, seed=seed, description=description, show_progress=show_progress)
         per_triplet[triplet] = result.as_dict()
         lo, hi = result.ci95
-        print(f"triplet {triplet}: success {100 * result.success:5.1f} %  (95 % CI {100 * lo:.1f}-{100 * hi:.1f}, "
+        print(f"{rows} {triplet}: success {100 * result.success:5.1f} %  (95 % CI {100 * lo:.1f}-{100 * hi:.1f}, "
               f"any step {100 * result.any_step_success:.1f} %, {episodes} episodes)", flush=True)
     return per_triplet
 
@@ -85,21 +113,23 @@ def teacher_table(policy_for: Callable[[str], tuple[Any, Callable]], triplets: S
 def _teacher_eval(args: argparse.Namespace) -> int:
     from functools import partial
 
+    from robotime.run.sources import teacher_version_of
     from robotime.tasks.registry import test_triplets
-    from robotime.teachers.registry import teacher_version
 
-    triplets = test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
+    spec = _run_spec(args, teacher=args.teacher)
+    triplets = (args.env,) if args.env else test_triplets(args.task) if args.triplet == "all" else (args.triplet,)
     sampled_seed = args.seed if args.sampled else None
     acting = "sampled" if args.sampled else ("mode controller" if args.gripper == "argmax" else
                                              f"{args.gripper} controller (mode arm, {args.gripper} gripper)")
     per_triplet = teacher_table(partial(teacher_policy, args.task, args.teacher, sampled_seed=sampled_seed,
-                                        gripper=args.gripper),
+                                        gripper=args.gripper, env=spec.env, env_kwargs=spec.env_kwargs),
                                 triplets, args.episodes, args.seed, args.workers, f"{args.teacher}, {acting}",
-                                not args.quiet)
+                                not args.quiet, rows="env" if args.env else "triplet")
     if args.json:
-        out = {"task": args.task, "teacher": args.teacher, "teacher_version": teacher_version(args.task, args.teacher),
+        where = ({"env": spec.env, "env_kwargs": spec.env_keywords} if spec.env else {"task": args.task})
+        out = {**where, "teacher": args.teacher, "teacher_version": teacher_version_of(spec),
                "actions": acting, "episodes": args.episodes,
-               "per_triplet": per_triplet}
+               **({"result": per_triplet[args.env]} if args.env else {"per_triplet": per_triplet})}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=2))
     return 0
@@ -108,31 +138,53 @@ def _teacher_eval(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     import matplotlib.pyplot as plt
 
-    from robotime.tasks.registry import make_env
+    if args.env:
+        images, title = _rendered_entry(args), args.env
+    else:
+        from robotime.tasks.registry import make_env
 
-    env = make_env(args.task, args.triplet, obs_mode="vision", image_size=args.size)
-    obs, _ = env.reset(seed=args.seed)
-    cams = [k for k in obs if obs[k].dtype == np.uint8]
+        env = make_env(args.task, args.triplet, obs_mode="vision", image_size=args.size)
+        obs, _ = env.reset(seed=args.seed)
+        images, title = {k: v for k, v in obs.items() if v.dtype == np.uint8}, f"{args.task} triplet {args.triplet}"
+    cams = list(images)
     fig, axes = plt.subplots(1, len(cams), figsize=(4 * len(cams), 4.3))
     for ax, cam in zip(np.atleast_1d(axes), cams):
-        ax.imshow(obs[cam])
-        ax.set_title(f"{args.task} triplet {args.triplet}: {cam}")
+        ax.imshow(images[cam])
+        ax.set_title(f"{title}: {cam}")
         ax.axis("off")
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=100)
-    env.close()  # a renderer left to the interpreter's exit outlives its EGL context
+    if not args.env:
+        env.close()  # a renderer left to the interpreter's exit outlives its EGL context
     print(f"wrote {args.out} ({', '.join(cams)})")
     return 0
+
+
+def _rendered_entry(args: argparse.Namespace) -> dict[str, np.ndarray]:
+    """The image an env entry renders after its reset (``render_mode="rgb_array"``, which a
+    Gymnasium id is given unless --env-kwargs says otherwise), under the name "render"."""
+    from robotime.entries import make_entry_env, split_entry
+
+    kwargs = _run_spec(args).env_keywords
+    if split_entry(args.env) is None:
+        kwargs = {"render_mode": "rgb_array", **kwargs}
+    env = make_entry_env(args.env, kwargs)
+    env.reset(seed=args.seed)
+    frame = env.render()
+    env.close()
+    if not isinstance(frame, np.ndarray) or frame.ndim != 3:
+        raise ValueError(f"the env {args.env} rendered {type(frame).__name__}, not an image: make it with "
+                         "render_mode='rgb_array' (--env-kwargs '{\"render_mode\": \"rgb_array\"}')")
+    return {"render": frame}
 
 
 def _collect(args: argparse.Namespace) -> int:
     from robotime.data.episodes import episode_success
     from robotime.run.collect import collect_teacher_episodes
 
-    store = collect_teacher_episodes(args.task, args.triplet, args.teacher, args.episodes, args.out, seed=args.seed,
-                                     obs_mode=args.obs_mode, image_size=args.image_size,
-                                     show_progress=not args.quiet)
+    spec = _run_spec(args, teacher=args.teacher, seed=args.seed, obs_mode=args.obs_mode, image_size=args.image_size)
+    store = collect_teacher_episodes(spec, args.episodes, args.out, show_progress=not args.quiet)
     success = np.mean([episode_success(ep) for ep, _ in store.episodes()])
     print(f"{len(store)} teacher episodes in {args.out} (success {100 * success:.1f} %)")
     return 0
@@ -145,7 +197,8 @@ def _export_minari(args: argparse.Namespace) -> int:
 
     with warnings.catch_warnings():  # Minari nags about optional metadata (author, permalink, eval env)
         warnings.filterwarnings("ignore", category=UserWarning, module="minari")
-        dataset = export_minari(args.directory, args.out, minari_root=args.root)
+        dataset = export_minari(args.directory, args.out, env=args.env or None,
+                                env_kwargs=_run_spec(args).env_keywords if args.env else None, minari_root=args.root)
     root = Path(args.root).resolve()
     print(f"exported {dataset.total_episodes} episodes ({dataset.total_steps} steps) as Minari dataset {args.out!r} "
           f"under {root}; load it with MINARI_DATASETS_PATH={root} and minari.load_dataset({args.out!r}), or "
@@ -210,6 +263,7 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
 
                 doc += f": {', '.join(sorted(METHODS))}"
             default = ",".join(map(str, f.default)) if isinstance(f.default, tuple) else f.default
+            default = "none" if default == "" else default
             group.add_argument("--" + name.replace("_", "-"), dest=name, type=setting_type(name),
                                choices=f.metadata.get("choices"), metavar=name.upper(),
                                help=f"{doc} (default {default})".replace("%", "%%"))
@@ -295,11 +349,30 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replacements(args: argparse.Namespace, run: str) -> dict[str, Any]:
+    """The env and teacher objects that --env and --teacher give a command on a finished run, in
+    place of the run's own (for a run whose env or teacher was an object, or whose entry no longer
+    imports); the run's files keep recording what it ran."""
+    import dataclasses
+
+    from robotime.config import RunConfig
+    from robotime.entries import make_entry_env
+    from robotime.run.sources import source_teacher
+
+    objects: dict[str, Any] = {}
+    if args.env:
+        objects["env"] = make_entry_env(args.env, _run_spec(args).env_keywords)
+    if args.teacher:
+        spec = RunConfig.load(Path(run) / "config.json").run
+        objects["teacher"] = source_teacher(dataclasses.replace(spec, teacher=args.teacher))
+    return objects
+
+
 def _audit(args: argparse.Namespace) -> int:
     from robotime.study.audit import audit_run, audit_table, write_audit
 
     audit = audit_run(args.run, states=args.states, candidates=args.candidates, rollouts=args.rollouts,
-                      seed=args.seed, show_progress=not args.quiet)
+                      seed=args.seed, show_progress=not args.quiet, **_replacements(args, args.run))
     out = write_audit(audit, args.out or Path(args.run) / "audit")
     print(audit_table(audit))
     print(f"wrote {out / 'audit.json'}, {out / 'audit.txt'} and {out / 'audit.png'}")
@@ -310,7 +383,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from robotime.run.trained import add_switch_evaluation
 
     for run in args.runs:
-        r = add_switch_evaluation(run)
+        r = add_switch_evaluation(run, **_replacements(args, run))
         print(f"{run}: success {100 * r['final_success']:.1f} % vs teacher {100 * r['teacher_success']:.1f} %, both by the "
               f"{r['deployed']} controller (mode {100 * r['final_mode_success']:.1f} vs "
               f"{100 * r['teacher_mode_success']:.1f} %)", flush=True)
@@ -348,6 +421,17 @@ def _demo(args: argparse.Namespace) -> int:
 
     run_demo(args.out, budget=args.budget, seed=args.seed, show_progress=not args.quiet)
     return 0
+
+
+def _add_replacement_args(p: argparse.ArgumentParser, teacher: bool = True) -> None:
+    """--env, --env-kwargs and (where the command uses the teacher) --teacher of a command on a
+    finished run (``_replacements``)."""
+    _add_env_args(p, "; in place of the run's own, for a run whose env was an object given in Python or whose "
+                     "entry no longer imports")
+    if teacher:
+        p.add_argument("--teacher", metavar="TEACHER", help=TEACHER_HELP + "; in place of the run's own, likewise")
+    else:
+        p.set_defaults(teacher=None)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -406,11 +490,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the states and rollouts")
     p.add_argument("--out", help="output directory (default: RUN/audit)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_replacement_args(p, teacher=False)  # the audit rolls out the student alone
     p.set_defaults(func=_audit)
 
     p = sub.add_parser("evaluate", help="bring the result.json of finished runs of an older robotime to today's "
                                         "format, evaluating student and teacher with the switch rule where they lack it")
     p.add_argument("runs", nargs="+", help="finished run directories")
+    _add_replacement_args(p)
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser("upgrade-config", help="rewrite run configs (and their results) written by an older robotime in "
@@ -447,6 +533,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("directory", help="episode store directory")
     p.add_argument("--out", required=True, help="Minari dataset id, e.g. robotime/ministack-1-generalization-v0")
     p.add_argument("--root", default="minari", help="Minari datasets directory (default: ./minari)")
+    _add_env_args(p, "; the environment the dataset recovers, in place of the store's own (for a store whose env "
+                     "was an object given in Python, or whose entry no longer imports)")
     p.set_defaults(func=_export_minari)
 
     p = sub.add_parser("import-minari", help="read a Minari dataset written by export-minari back as teacher data")
@@ -464,7 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="save an image of each camera")
     _add_task_args(p)
-    p.add_argument("--size", type=int, default=320, help="camera resolution in pixels")
+    p.add_argument("--size", type=int, default=320, help="camera resolution in pixels (the task's cameras)")
     p.add_argument("--out", default="frames.png", help="the image to write")
     p.set_defaults(func=_render)
     return parser

@@ -121,6 +121,29 @@ def _teach(teacher: _Teacher) -> str:
     return _error(lambda: train(config, "run", env=_env(reward_range=(0.0, 1.0)), teacher=teacher, show_progress=False))
 
 
+def _object_run() -> str:
+    """``robotime audit`` of a run trained in Python on env and teacher objects without entries."""
+    Path("run").mkdir()
+    Path("run/config.json").write_text(json.dumps(RunConfig(env="<Plain>", teacher="<_Still>").to_dict()))
+    for name in ("checkpoint.msgpack", "normalizer.json"):
+        Path("run", name).write_text("")
+    return _cli("audit", "run")
+
+
+def _env_dataset_into_a_cache() -> str:
+    """``robotime import-minari --dataset-cache`` of a dataset collected on an env of one's own."""
+    from robotime.data.episodes import EpisodeStore
+    from robotime.data.minari_io import export_minari
+    from synthetic import synthetic_episode, synthetic_meta, synthetic_spec
+
+    spec = {k: v for k, v in synthetic_spec(env="robotime/MiniStack-v0", env_kwargs={}).items()
+            if k not in ("task", "triplet")}
+    store = EpisodeStore("store", spec)
+    store.append(synthetic_episode(np.random.default_rng(0), length=3), synthetic_meta())
+    export_minari("store", "me/own-v0", minari_root="minari")
+    return _cli("import-minari", "me/own-v0", "--dataset-cache", "cache")
+
+
 def _store(path: str) -> str:
     from robotime.data.episodes import EpisodeStore
 
@@ -172,6 +195,18 @@ CASES: dict[str, Callable[[], str]] = {
     "api-load-policy-missing": lambda: _load_policy("nowhere"),
     "api-load-policy-garbage": lambda: (Path("bad.policy").write_bytes(b"garbage"), _load_policy("bad.policy"))[1],
     "file-store-missing": lambda: _store("nowhere"),
+    "config-env-kwargs": lambda: _error(lambda: RunConfig(env="Pendulum-v1", env_kwargs="[1]")),
+    "config-env-and-task": lambda: _error(lambda: RunConfig(env="Pendulum-v1", task="rgb-stacking")),
+    "cli-env-not-importable": lambda: _cli("train", "--env", "my_envs:make", "--teacher", "my_teachers:pd", "--out",
+                                           "r"),
+    "cli-teacher-not-importable": lambda: _cli("train", "--env", "Pendulum-v1", "--teacher", "my_teachers:pd",
+                                               "--out", "r"),
+    "cli-env-not-an-env": lambda: _cli("train", "--env", "os:getcwd", "--teacher", "os:getcwd", "--out", "r"),
+    "cli-env-teacher-name": lambda: _cli("train", "--env", "Pendulum-v1", "--out", "r"),
+    "cli-env-object": _object_run,
+    "cli-import-minari-env-cache": _env_dataset_into_a_cache,
+    "cli-render-no-image": lambda: _cli("render", "--env", "Pendulum-v1", "--env-kwargs", '{"render_mode": null}',
+                                        "--out", "f.png"),
     "file-config-json": lambda: (Path("run").mkdir(), Path("run/config.json").write_text("{"),
                                  _error(lambda: RunConfig.load("run/config.json")))[2],
     "file-config-older": _older_config,
