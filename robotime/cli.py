@@ -21,8 +21,8 @@ from robotime.processes import WorkerDied
 TEACHER_HELP = ("mastery, generalization, generalist (ministack's learned one), the path of a policy file "
                 "(robotime export-policy) or trained run directory, or module:attribute, a teacher of one's own "
                 "(the module on sys.path or a file: my_teachers.py:pd)")
-ENV_HELP = ("an environment of one's own instead of --task: a registered Gymnasium id (InvertedPendulum-v5) or "
-            "module:attribute, a callable returning a gymnasium.Env (the module on sys.path or a file: my_envs.py:make)")
+ENV_HELP = ("an environment of one's own: a registered Gymnasium id (InvertedPendulum-v5) or module:attribute, a "
+            "callable returning a gymnasium.Env (the module on sys.path or a file: my_envs.py:make)")
 ENV_KWARGS_HELP = "the --env entry's keyword arguments, a JSON object (gymnasium.make's, max_episode_steps among them)"
 
 
@@ -39,7 +39,8 @@ def _layer_sizes(text: str) -> tuple[int, ...]:
 
 
 def _add_env_args(p: argparse.ArgumentParser, instead: str = "") -> None:
-    """``--env ENTRY`` and ``--env-kwargs JSON``; ``instead``: what the env replaces, in words."""
+    """``--env ENTRY`` and ``--env-kwargs JSON``; ``instead``: what the env replaces, in words
+    (the end of its help line)."""
     p.add_argument("--env", default="", metavar="ENTRY", help=ENV_HELP + instead)
     p.add_argument("--env-kwargs", default="{}", metavar="JSON", help=ENV_KWARGS_HELP)
 
@@ -47,7 +48,7 @@ def _add_env_args(p: argparse.ArgumentParser, instead: str = "") -> None:
 def _add_task_args(p: argparse.ArgumentParser, triplet_all: bool = False) -> None:
     p.add_argument("--task", default="ministack", help="task name (default: ministack)")
     p.add_argument("--triplet", default="1", help="object triplet: 1-5, train, heldout" + (", or all" if triplet_all else ""))
-    _add_env_args(p)
+    _add_env_args(p, ", in place of --task and --triplet")
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' resets (default 0)")
 
 

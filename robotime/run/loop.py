@@ -619,8 +619,10 @@ def train(config: RunConfig, out: str | Path, env: gym.Env | None = None, teache
 
     ``env`` and ``teacher`` replace the task's own: any ``gymnasium.Env`` that keeps the
     environment contract (``run/contract.py``), and any callable from batched observations to
-    a ``robotime.distributions.ActionDistribution`` of its action layout. ``task_name`` is what
-    the result records as the task of such an env (default: its registered id, else its class).
+    a ``robotime.distributions.ActionDistribution`` of its action layout; without them the run
+    builds the ones ``config.env`` and ``config.teacher`` name (entries, ``robotime.entries``).
+    The run's files record objects by their entries (``run.sources.recorded``). ``task_name`` is
+    what the result records as the task of such an env (default: its registered id, else its class).
     With ``config.actors``, the actors run on the Ray cluster at ``ray_address``, else on the
     Ray already initialised, else on a local Ray that the run starts and stops.
     """
