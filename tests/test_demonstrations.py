@@ -20,6 +20,7 @@ from robotime.data.episodes import EpisodeStore, StoreError
 from robotime.distributions import ActionLayout
 from robotime.policy import load_policy
 from robotime.run.loop import train
+from robotime.study.audit import audit_run
 
 STEPS, EPISODES = 20, 6
 TINY = dict(hidden=(32, 32), batch_size=16, eval_episodes=2, eval_episodes_during=1, critic_v_min=0.0,
@@ -103,6 +104,8 @@ def test_r_crr_learns_from_the_demonstrations_and_a_bc_teacher_trained_from_them
     assert "n_step=1 for a dense reward: its reward is 1 at the check step" in capsys.readouterr().out
     again = train(config, out, env=pendulum(), show_progress=False)  # finished: read back, nothing retrained
     assert again == result
+    audit = audit_run(out, states=2, candidates=2, rollouts=1, show_progress=False)
+    assert {record["source"] for record in audit["per_state"]} == {"student"}  # no demonstration has a seed
 
 
 def test_on_demonstrations_alone_a_method_that_queries_a_teacher_is_refused_and_crr_mixed_runs(demonstrations,

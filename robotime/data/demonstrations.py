@@ -33,15 +33,17 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import gymnasium as gym
-import minari
 import numpy as np
 
 from robotime.data.episodes import StoreError, step_signals
 from robotime.distributions import ActionLayout
 from robotime.spaces import STATE_KEY
+
+if TYPE_CHECKING:
+    import minari
 
 NO_TEACHER = "none"
 BC_PREFIX = "bc:"
@@ -55,6 +57,8 @@ def bc_dataset(teacher: str) -> str | None:
 def open_demonstrations(source: str) -> minari.MinariDataset:
     """The Minari dataset ``source`` names (module docstring), refused where robotime wrote it
     (its episodes hold the teacher's distributions: they are teacher data, not demonstrations)."""
+    import minari  # only a run on demonstrations pays for importing it (the teacher names above need none)
+
     path = Path(source)
     try:
         if (path / "data").is_dir():
