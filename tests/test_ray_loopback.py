@@ -62,7 +62,7 @@ def test_a_run_with_actors_listens_on_loopback_only_and_forks_nothing_from_the_l
     assert outcome["online_episodes"] == 1, outcome
     names = set(seen.values())
     # The sockets were listed while Ray ran (process names are cut to 15 characters).
-    assert {"gcs_server", "raylet"} <= names and any(n.startswith("ray::Simulator") for n in names), seen
+    assert {"gcs_server", "raylet"} <= names and any("SimulatorActor" in n for n in names), seen
     exposed = {key: name for key, name in seen.items() if not is_loopback(key[1])}
     assert not exposed, f"listening beyond loopback: {exposed}"
     forks = [str(w.message) for w in caught if "os.fork()" in str(w.message)]

@@ -133,8 +133,7 @@ def test_placement_feature_adds_red_in_blues_frame(diagnostics, variant_run, tin
     env = module.WithRedInBlueFrame(make_env("ministack", "2", obs_mode="state"))
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs) and obs[module.BLUE_FRAME_KEY].shape == (2,)
-    out = tmp_path / "r-crr-s0"
-    shutil.copytree(variant_run, out)
+    out = tmp_path / "r-crr-s0"  # a run of its own: the wrapped env is recorded in its config
     run_main(module, ["--method", "r-crr", "--budget", 2, "--out", out])  # the run's env passes the contract
     assert json.loads((out / "placement_feature.json").read_text())["feature"] == module.BLUE_FRAME_KEY
 

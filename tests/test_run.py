@@ -78,10 +78,10 @@ def test_an_option_the_method_ignores_is_warned_about_in_one_line_and_the_run_go
         started(Run(tiny(tmp_path, method="r-crr", offline_updates=5000, offline_eval_every=20_000), tmp_path / "a",
                     show_progress=False))
     assert sorted(str(w.message) for w in warned) == [
-        "RunConfig.offline_eval_every=20000 is ignored: it applies to an offline phase (bc, crr, awac) or a warm-up "
-        "(warmup_updates), not r-crr",
-        "RunConfig.offline_updates=5000 is ignored: it applies to the methods with an offline phase (bc, crr, awac), "
-        "not r-crr"]
+        "RunConfig.offline_eval_every=20000 is ignored: it applies to an offline phase (bc, crr, awac), a warm-up "
+        "(warmup_updates) or a teacher trained from demonstrations (teacher 'bc:DATASET'), not r-crr",
+        "RunConfig.offline_updates=5000 is ignored: it applies to the methods with an offline phase (bc, crr, awac) "
+        "and a teacher trained from demonstrations (teacher 'bc:DATASET'), not r-crr"]
     recwarn.clear()
     started(Run(tiny(tmp_path, method="r-crr", offline_eval_every=20_000, warmup_updates=10), tmp_path / "b",
                 show_progress=False))  # a warm-up evaluates every offline_eval_every steps

@@ -27,6 +27,7 @@ from robotime.gripper import DeterministicController
 from robotime.run.evaluate import eval_seed, episode_outcome
 from robotime.run.student import student_view
 from robotime.run.trained import load_trained
+from standstill import trained_teacher  # beside this script
 from robotime.spaces import batch_obs
 
 
@@ -73,7 +74,7 @@ def main() -> None:
     p.add_argument("--samples", type=int, default=8)
     args = p.parse_args()
     for out in args.runs:
-        run, learner, state = load_trained(out)
+        run, learner, state = load_trained(out, trained_teacher(out))
         stored = json.loads((run.out / "result.json").read_text())
         row = {"run": str(out), "student_switch": stored.get("final_switch_success"),
                "teacher_switch": stored.get("teacher_switch_success")}

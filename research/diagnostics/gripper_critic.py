@@ -37,6 +37,7 @@ from robotime.run.actors import rollout
 from robotime.run.evaluate import episode_outcome, eval_seed
 from robotime.run.student import student_view
 from robotime.run.trained import load_trained
+from standstill import trained_teacher  # beside this script
 
 WAIT_STEPS = 20
 
@@ -46,7 +47,7 @@ def _quantiles(x: list[float]) -> list[float]:
 
 
 def measure(run_dir: Path, episodes: int, etas: list[float]) -> dict:
-    run, learner, state = load_trained(run_dir)
+    run, learner, state = load_trained(run_dir, trained_teacher(run_dir))
     if not learner.method.needs_critic:
         raise SystemExit(f"{run_dir} is a {learner.method.name} run, which has no critic")
 

@@ -51,6 +51,7 @@ Prints the counts and writes ``<run>/standstill.json``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -69,6 +70,7 @@ from robotime.run.evaluate import eval_seed
 from robotime.run.student import student_view
 from robotime.run.trained import load_trained
 from robotime.spaces import batch_obs
+from robotime.teachers import scripted
 from robotime.teachers.base import Teacher
 
 PINCH, GAP, FLAG = slice(0, 3), 4, 5  # proprio layout (robotime/tasks/ministack/env.py)
@@ -144,6 +146,18 @@ def end_class(student_action: np.ndarray, teacher_action: np.ndarray, proprio: n
     return "arm_standstill" if still else "other"
 
 
+def trained_teacher(run_dir: Path) -> Teacher | None:
+    """The scripted variant a run was trained from, when ``teacher_variant.py`` made it (its
+    ``teacher_variant.json`` names the teacher and the changed knobs); None for a run whose
+    config names its teacher."""
+    path = Path(run_dir) / "teacher_variant.json"
+    if not path.exists():
+        return None
+    variant = json.loads(path.read_text())
+    base = scripted.TEACHERS[variant["teacher"]]
+    return scripted.ScriptedTeacher(variant["teacher"], dataclasses.replace(base, **variant["knobs"]))
+
+
 def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100, window: int = 20,
              still: float = 0.05, xy: float = 0.006) -> dict:
     """The counts of the module docstring for a finished ministack run (``teacher``: the
@@ -152,7 +166,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
     if config.task != "ministack" or config.obs_mode != "state":
         raise SystemExit(f"{run_dir} is a {config.task}/{config.obs_mode} run; this diagnosis reads ministack's "
                          "state layout")
-    run, learner, state = load_trained(run_dir, teacher)
+    run, learner, state = load_trained(run_dir, teacher or trained_teacher(run_dir))
     apply = jax.jit(learner.actor.apply)
     q_of = jax.jit(lambda obs, actions: expected_q(learner.critic.apply(state.critic_params, obs, actions),
                                                    learner.atoms)) if learner.method.needs_critic else None
