@@ -266,7 +266,7 @@ def _add_run_config_args(p: argparse.ArgumentParser, skip: tuple[str, ...] = ())
 
                 doc += f": {', '.join(sorted(METHODS))}"
             default = ",".join(map(str, f.default)) if isinstance(f.default, tuple) else f.default
-            default = "none" if default == "" else default
+            default = "unset" if default == "" else default  # "none" is a teacher
             group.add_argument("--" + name.replace("_", "-"), dest=name, type=setting_type(name),
                                choices=f.metadata.get("choices"), metavar=name.upper(),
                                help=f"{doc} (default {default})".replace("%", "%%"))
