@@ -120,20 +120,28 @@ class TrainingConfig:
 
 @dataclass(frozen=True)
 class ActingConfig:
-    """How episodes are acted: at a robot's pace, and by actors while the learner trains.
+    """How episodes are acted: at a robot's pace, and by a fleet of actors while the learner trains.
 
     ``control_hz`` paces the budget's episodes, teacher and student, in the run's process and in
     its actors (run/pace.py); evaluation episodes are not robot time spent from the budget and
     run unpaced. ``episode_timeout`` is the time an actor's episode may take once the actor is
     ready; past it the actor counts as hung and is replaced like a dead one (run/parallel.py).
+    ``actor_resources`` places actor i on the Ray node holding the i-th custom resource named
+    (run/parallel.py), as a robot's own computer would host its actor.
     """
 
     control_hz: float | None = setting(
         None, "the budget's episodes (teacher and student) step at this control rate, each step taking at least "
               "1/hz s of wall clock as a robot's would, and the result states their robot time (robot_seconds); "
               "evaluation runs unpaced. None: as fast as the simulator")
-    actors: int = setting(0, "student episodes come from this many Ray actors while the learner trains; 0: the "
-                             "serial loop, an episode and then the gradient steps it is owed")
+    actors: int = setting(0, "the budget's episodes, teacher and student, come from this many Ray actors (robots), "
+                             "the student's while the learner trains; 0: the serial loop, an episode and then the "
+                             "gradient steps it is owed")
+    actor_resources: str = setting(
+        "", "with actors, Ray custom resources separated by commas, one per actor (robot-a,robot-b): actor i and "
+            "its replacements take one unit of the i-th, so they run on the node that holds it (on a cluster, the "
+            "robot's computer: ray start --resources='{\"robot-a\": 1}'); a local Ray holds them all. Empty: "
+            "anywhere")
     episode_timeout: float | None = setting(
         None, "with actors, an episode that has not come back this many seconds after it started on a ready actor "
               "is a hung robot's: the actor is killed and replaced, the episode neither stored nor counted; choose "
@@ -152,6 +160,13 @@ class ActingConfig:
         for name in ("control_hz", "episode_timeout"):
             if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise bad(self, name, "must be a positive number, or None for none")
+        if not all(self.actor_resource_names):
+            raise bad(self, "actor_resources", "resource names separated by commas, none of them empty")
+
+    @property
+    def actor_resource_names(self) -> tuple[str, ...]:
+        """The custom resource of each actor, in order (empty: the actors go anywhere)."""
+        return tuple(name.strip() for name in self.actor_resources.split(",")) if self.actor_resources else ()
 
 
 @dataclass(frozen=True)
@@ -204,7 +219,7 @@ _METHOD_SETTINGS: dict[str, tuple[str, Callable[[Any, Method], bool]]] = {
             lambda c, m: m.needs_critic and not m.kl_constrained and m.schedule is None),
     "num_samples": ("the methods that sample a prior or an advantage baseline ({which})",
                     lambda c, m: m.prior != "behaviour_actions" or m.weight == "advantage"),
-    **{name: _ONLINE for name in ("updates_per_step", "eval_every", "checkpoint_every", "actors", "publish_every",
+    **{name: _ONLINE for name in ("updates_per_step", "eval_every", "checkpoint_every", "publish_every",
                                   "max_update_lag")},
 }
 
@@ -233,7 +248,7 @@ BEFORE_FIELD: dict[str, Any] = {
     "mpo_init_alpha_gripper": 10.0, "mpo_dual_lr": 1e-2,
     # settings of format 3 that are new mechanisms, off before
     "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2, "teacher_proposals": False,
-    "control_hz": None, "episode_timeout": None,
+    "control_hz": None, "episode_timeout": None, "actor_resources": "",
     # changes no training; the results of older runs are upgraded to the controller "auto" deploys
     "deploy": "auto",
     # changes no training: the loss-logging interval, fixed at 200 before
@@ -369,6 +384,10 @@ class RunConfig:
         if c.warmup_updates and c.n_offline == 0:
             raise ConfigError(f"RunConfig.warmup_updates={c.warmup_updates}: a warm-up trains on teacher episodes: "
                               "use an offline fraction above 0")
+        resources = c.acting.actor_resource_names
+        if resources and len(resources) != c.actors:
+            raise ConfigError(f"RunConfig.actor_resources={c.actor_resources!r} names {len(resources)} resources for "
+                              f"{c.actors} actors: name one for each actor")
         for path, (users, uses) in _METHOD_PARTS.items():
             given, default = _get_at(self, path), _get_at(LearnerConfig(), path[1:])
             if not uses(method) and given != default:
