@@ -20,16 +20,20 @@ metrics) listens on 127.0.0.1, and it starts no dashboard. Joining a cluster (an
   warns that "os.fork() ... will likely lead to a deadlock"). The starter imports no JAX.
 - **Its life.** The starter stops the local Ray when this process closes the pipe to it or
   dies (kill -9 included: the pipe closes); Ray's processes die with the starter.
+- **Custom resources.** A local Ray can be given custom resources (``resources``: a name to
+  its amount), the ones a run's actors are placed by (``RunConfig.actor_resources``): on a
+  cluster each robot's computer joins with its own; locally this one machine holds them all.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
 import sys
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Iterator, Mapping
 
 LOOPBACK = "127.0.0.1"
 # Ray's own switch for a single-node Ray (ray._private.ray_constants.ENABLE_RAY_CLUSTER, read
@@ -39,9 +43,10 @@ _READY = "robotime-local-ray "  # the starter's one line on its stdout: this, th
 
 
 @contextmanager
-def ray_session(address: str | None, cpus: int) -> Iterator[None]:
+def ray_session(address: str | None, cpus: int, resources: Mapping[str, float] | None = None) -> Iterator[None]:
     """Ray within the block: the one already initialised, else the cluster at ``address``,
-    else a local Ray of ``cpus`` CPUs on the loopback address; what this starts, it stops."""
+    else a local Ray of ``cpus`` CPUs and the custom ``resources`` on the loopback address;
+    what this starts, it stops."""
     import ray
 
     if ray.is_initialized():
@@ -50,7 +55,7 @@ def ray_session(address: str | None, cpus: int) -> Iterator[None]:
     head = None
     try:
         if address in (None, "local"):  # Ray's own word for a new local Ray
-            head = _LocalRay(max(1, cpus))
+            head = _LocalRay(max(1, cpus), dict(resources or {}))
             with _single_node():
                 ray.init(address=head.address, log_to_driver=False)
             if ray.util.get_node_ip_address() != LOOPBACK:
@@ -84,14 +89,14 @@ def _single_node() -> Iterator[None]:
 
 
 class _LocalRay:
-    """A local Ray of ``cpus`` CPUs on 127.0.0.1, started by a process of its own (``_serve``);
-    ``address`` is its GCS's."""
+    """A local Ray of ``cpus`` CPUs and custom ``resources`` on 127.0.0.1, started by a process
+    of its own (``_serve``); ``address`` is its GCS's."""
 
-    def __init__(self, cpus: int) -> None:
+    def __init__(self, cpus: int, resources: dict[str, float]) -> None:
         env = {**os.environ, SINGLE_NODE_ENV: "0"}
         # Ray nices its workers by default; robotime's work runs at the user's priority
         env.setdefault("RAY_worker_niceness", "0")
-        self._process = subprocess.Popen([sys.executable, "-m", "robotime.ray_engine", str(cpus)], env=env,
+        self._process = subprocess.Popen([sys.executable, "-m", "robotime.ray_engine", str(cpus), json.dumps(resources)], env=env,
                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
             line = self._process.stdout.readline()
@@ -116,16 +121,17 @@ class _LocalRay:
             self._process.stdout.close()
 
 
-def _serve(cpus: int) -> None:
-    """The starter of a local Ray (``python -m robotime.ray_engine CPUS``, environment
-    ``SINGLE_NODE_ENV=0``): start it, write its GCS address on stdout, and shut it down when
-    stdin closes (the process that started this one closed it, or died)."""
+def _serve(cpus: int, resources: dict[str, float]) -> None:
+    """The starter of a local Ray (``python -m robotime.ray_engine CPUS RESOURCES``, the custom
+    resources as a JSON object, environment ``SINGLE_NODE_ENV=0``): start it, write its GCS
+    address on stdout, and shut it down when stdin closes (the process that started this one
+    closed it, or died)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the run, which then stops this
     reply = os.fdopen(os.dup(sys.stdout.fileno()), "w")
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # what Ray prints goes to stderr, not into the reply
     import ray
 
-    ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False,
+    ray.init(address="local", num_cpus=cpus, resources=resources, include_dashboard=False, log_to_driver=False,
              _node_ip_address=LOOPBACK)
     try:
         if ray.util.get_node_ip_address() != LOOPBACK:
@@ -139,4 +145,4 @@ def _serve(cpus: int) -> None:
 
 
 if __name__ == "__main__":
-    _serve(int(sys.argv[1]))
+    _serve(int(sys.argv[1]), json.loads(sys.argv[2]))

@@ -463,6 +463,14 @@ class EpisodeStore:
             os.fsync(fd)
         return fd
 
+    def release(self, slot: int) -> None:
+        """Give up slot ``slot``, begun here, without an episode (its collection was lost): its
+        marker goes, and the next claim collects the slot again."""
+        if slot not in self._claims:
+            raise ValueError(f"slot {slot} was not begun by this store")
+        self._marker(slot).unlink(missing_ok=True)
+        os.close(self._claims.pop(slot))
+
     def append(self, episode: Mapping[str, Any], meta: Mapping[str, Any], slot: int | None = None) -> int:
         """Validate and write a completed episode; returns its slot.
 

@@ -1,4 +1,9 @@
-"""Collecting teacher episodes into an episode store, resumably."""
+"""Collecting teacher episodes into an episode store, resumably.
+
+Teacher episode ``slot`` of a dataset with seed ``seed`` starts from reset seed
+``episode_seed(seed, slot)`` and samples its actions with ``numpy.random.default_rng([seed,
+slot])`` (``teacher_episode``), so a slot is the same episode whoever collects it, here or on a
+fleet's actor (run/fleet.py), and a slot collected again replays the same start."""
 
 from __future__ import annotations
 
@@ -24,15 +29,32 @@ def episode_seed(seed: int, slot: int) -> int:
     return seed * 1_000_003 + slot
 
 
+def teacher_episode(env: gym.Env, teacher: Teacher, seed: int, slot: int) -> dict:
+    """Teacher episode ``slot`` of a dataset with seed ``seed`` (module docstring)."""
+    return rollout(env, teacher_actor(teacher, np.random.default_rng([seed, slot])), teacher,
+                   episode_seed(seed, slot), teacher_is_behaviour=True)
+
+
+def teacher_meta(store: EpisodeStore) -> dict:
+    """The metadata every teacher episode of ``store`` carries (besides its seed and success)."""
+    spec = store.spec
+    return {"task": spec.get("task"), "triplet": spec.get("triplet"), "teacher": spec.get("teacher"), "policy": "teacher"}
+
+
+def discard_cut_off(store: EpisodeStore) -> None:
+    """Remove the markers of the episodes whose collection was cut off, saying so: their slots
+    are collected again."""
+    partial = store.discard_partial()
+    if partial:
+        print(f"collect: {len(partial)} episode(s) in {store.directory} were cut off mid-collection; collecting them again")
+
+
 def collect_into_store(store: EpisodeStore, env: gym.Env, teacher: Teacher, episodes: int, seed: int,
                        show_progress: bool = True) -> EpisodeStore:
     """Fill ``store`` with ``episodes`` episodes of ``teacher``; completed ones already
     there count, and slots whose process died are collected again."""
-    partial = store.discard_partial()
-    if partial:
-        print(f"collect: {len(partial)} episode(s) in {store.directory} were cut off mid-collection; collecting them again")
-    spec = store.spec
-    meta = {"task": spec.get("task"), "triplet": spec.get("triplet"), "teacher": spec.get("teacher"), "policy": "teacher"}
+    discard_cut_off(store)
+    meta = teacher_meta(store)
     with progress_bar(show_progress and len(store) < episodes) as bar:
         job = bar.add_task(f"teacher episodes -> {store.directory}", total=episodes, completed=min(len(store), episodes))
         checked = False
@@ -41,8 +63,7 @@ def collect_into_store(store: EpisodeStore, env: gym.Env, teacher: Teacher, epis
             if not checked:
                 check_teacher(teacher, env, env.reset(seed=episode_seed(seed, slot))[0])
                 checked = True
-            rng = np.random.default_rng([seed, slot])
-            ep = rollout(env, teacher_actor(teacher, rng), teacher, episode_seed(seed, slot), teacher_is_behaviour=True)
+            ep = teacher_episode(env, teacher, seed, slot)
             store.append(ep, {**meta, "seed": episode_seed(seed, slot), "success": episode_success(ep)}, slot=slot)
             bar.update(job, completed=len(store))
     return store

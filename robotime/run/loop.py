@@ -18,7 +18,8 @@ leaves in ``out``:
 
 With ``control_hz`` the run collects (teacher and student episodes) through ``run.pace.Paced``,
 each step taking the period a robot would; evaluation is not the budget's robot time and runs
-unpaced.
+unpaced. With ``actors``, a fleet of Ray actors acts the budget's episodes, teacher and student,
+with the serial loop's seeds, while the learner trains (``run.fleet``, ``run.parallel``).
 
 A run killed at any point resumes from ``out``: the student episodes on disk are the
 episodes used (none counted twice, none lost), the learner restarts from its last
@@ -55,17 +56,17 @@ from robotime.data.replay import MixedSampler, Replay
 from robotime.distributions import ActionDistribution
 from robotime.gripper import DeterministicController
 from robotime.progress import progress_bar
-from robotime.ray_engine import ray_session
 from robotime.run.actors import rollout
 from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
 from robotime.run.contract import (ACTION_BOUNDS, action_bounds, check_env, critic_support, episode_limit,
                                    write_action_bounds)
 from robotime.run.datasets import dataset_dir
+from robotime.run.fleet import Fleet, collect_on_fleet
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.names import check_names
 from robotime.run.pace import Paced
-from robotime.run.parallel import ActorPool, PublishedPolicy
+from robotime.run.parallel import ActorPool, Order, PublishedPolicy
 from robotime.run.recorder import Recorder
 from robotime.run.results import CONTROLLERS, controller_fields, deployed_controller
 from robotime.run.seeds import online_key, online_seed
@@ -272,12 +273,14 @@ class Run:
             warnings.warn(message, IgnoredSetting, stacklevel=3)
         start = time.time()
         spec, limit = self._check_before_collecting()
-        s = self._open(spec, limit, self._teacher_episodes(spec), start)
-        with progress_bar(self.show_progress) as bar:
-            s.bar, s.task = bar, bar.add_task(self._describe(s), **self._progress_count(s))
-            self._offline_phase(s)
-            self._online_phase(s)
-            self._checkpoint(s)
+        recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
+        with Fleet(self.config, self.ray_address, recorder.event) as fleet:  # no actors opened without episodes to act
+            s = self._open(spec, limit, self._teacher_episodes(spec, fleet), recorder)
+            with progress_bar(self.show_progress) as bar:
+                s.bar, s.task = bar, bar.add_task(self._describe(s), **self._progress_count(s))
+                self._offline_phase(s)
+                self._online_phase(s, fleet)
+                self._checkpoint(s)
         s.recorder.event({"kind": "trained", "gradient_steps": s.progress.gradient_steps, "episodes_used": s.used})
         self._warn_if_pace_overran()
         return self._final_evaluation(s)
@@ -293,19 +296,23 @@ class Run:
         version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
         return dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version), limit
 
-    def _teacher_episodes(self, spec: dict[str, Any]) -> list[dict]:
-        """The run's n_offline teacher episodes (data D), collected into the shared store as needed."""
+    def _teacher_episodes(self, spec: dict[str, Any], fleet: Fleet) -> list[dict]:
+        """The run's n_offline teacher episodes (data D), collected into the shared store as needed,
+        by the fleet's actors where the run has actors."""
         c = self.config
         if not c.n_offline:
             return []
-        store = collect_into_store(EpisodeStore(self.teacher_data_dir(), spec), self.collect_env, self.teacher,
-                                   c.n_offline, c.seed, self.show_progress)
+        store = EpisodeStore(self.teacher_data_dir(), spec)
+        if c.actors and len(store) < c.n_offline:
+            collect_on_fleet(store, fleet.pool(), c.n_offline, c.seed, self.show_progress)
+        else:
+            collect_into_store(store, self.collect_env, self.teacher, c.n_offline, c.seed, self.show_progress)
         # The first n_offline slots: a store shared by concurrent runs may hold one more.
         return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
 
-    def _open(self, spec: dict[str, Any], limit: int, offline_eps: list[dict], start: float) -> _Session:
-        """The student episodes on disk, both replays, the normaliser, the learner at its last
-        checkpoint and the metrics files."""
+    def _open(self, spec: dict[str, Any], limit: int, offline_eps: list[dict], recorder: Recorder) -> _Session:
+        """The student episodes on disk, both replays, the normaliser and the learner at its last
+        checkpoint; the run's start in its metrics."""
         c = self.config
         offline = Replay.from_episodes(offline_eps, offline=True) if offline_eps else Replay(2, offline=True)
         online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
@@ -325,7 +332,6 @@ class Run:
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
         learner = self._learner()
         state, progress = self._restore(learner)
-        recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
                         "gradient_steps": progress.gradient_steps})
         # Past every stored episode's index (a serial run's are its slots), so no reset seed is used twice.
@@ -348,15 +354,15 @@ class Run:
             if s.progress.gradient_steps < end:
                 self._evaluate_during(s)
 
-    def _online_phase(self, s: _Session) -> None:
+    def _online_phase(self, s: _Session, fleet: Fleet) -> None:
         """Student episodes until the budget is spent, each saved as it completes and followed
         by the gradient steps it is owed; after a resume, first the steps owed for the
-        episodes on disk. With ``actors``, the episodes come from Ray actors meanwhile."""
+        episodes on disk. With ``actors``, the episodes come from the fleet meanwhile."""
         c = self.config
         s.progress.online_env_steps = sum(len(e["actions"]) for e in s.online_eps)
         self._train_until(s, self._owed(s))
         if c.actors and len(s.online_eps) < c.n_online:
-            return self._online_phase_with_actors(s)
+            return self._online_phase_with_actors(s, fleet.pool())
         while len(s.online_eps) < c.n_online:
             slot = s.online_store.begin_episode({"policy": "student"})
             actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(online_key(c.seed, slot)))
@@ -365,9 +371,12 @@ class Run:
             self._train_until(s, self._owed(s))
             self._after_student_episode(s)
 
-    def _online_phase_with_actors(self, s: _Session) -> None:
-        """The online phase with episodes from ``actors`` Ray actors while the learner trains
-        (run/parallel.py): episode i starts from the serial loop's reset seed of slot i."""
+    def _online_phase_with_actors(self, s: _Session, pool: ActorPool) -> None:
+        """The online phase with episodes from the fleet's actors while the learner trains
+        (run/parallel.py): episode i starts from the serial loop's reset seed of slot i. The
+        learner never trains ahead of the episodes it holds (it waits for the next), and no
+        episode starts while it owes more than ``max_update_lag`` gradient steps (the actors
+        wait), so a finished run has taken the serial loop's gradient steps."""
         import ray  # only a run with actors pays for importing it
 
         c = self.config
@@ -378,30 +387,23 @@ class Run:
             critic = jax.device_get(s.state.critic_params) if c.teacher_proposals else None
             return ray.put(PublishedPolicy(steps, host, self.normalizer, critic)), steps
 
-        with ray_session(self.ray_address, c.actors):
-            pool = ActorPool(c, c.actors)
-            try:
-                policy = publish()
-                while len(s.online_eps) < c.n_online:
-                    while (pool.idle and len(s.online_eps) + pool.in_flight < c.n_online
-                           and self._owed(s) - s.progress.gradient_steps <= c.max_update_lag):
-                        i = s.next_index
-                        pool.start(*policy, i, online_seed(c.seed, i), online_key(c.seed, i))
-                        s.next_index += 1
-                    behind = self._owed(s) > s.progress.gradient_steps
-                    if behind:
-                        self._train_until(s, min(self._owed(s), s.progress.gradient_steps + c.publish_every))
-                        policy = publish()
-                    for arrival in pool.arrivals(wait=not behind):
-                        if arrival.episode is None:  # lost with its actor; its index is not started again
-                            s.recorder.event({"kind": "actor_hung" if arrival.hung else "actor_died",
-                                              "index": arrival.index, "gradient_steps": s.progress.gradient_steps})
-                            continue
-                        slot = s.online_store.begin_episode({"policy": "student"})
-                        self._keep_student_episode(s, arrival.episode, slot, arrival.policy_steps, arrival.index)
-                        self._after_student_episode(s)
-            finally:
-                pool.close()
+        policy, policy_steps = publish()
+        while len(s.online_eps) < c.n_online:
+            while (pool.idle and len(s.online_eps) + pool.in_flight < c.n_online
+                   and self._owed(s) - s.progress.gradient_steps <= c.max_update_lag):
+                pool.start(Order(s.next_index, policy, policy_steps))
+                s.next_index += 1
+            behind = self._owed(s) > s.progress.gradient_steps
+            if behind:
+                self._train_until(s, min(self._owed(s), s.progress.gradient_steps + c.publish_every))
+                policy, policy_steps = publish()
+            for arrival in pool.arrivals(wait=not behind):
+                if arrival.episode is None:  # lost with its actor (recorded); its index is not started again
+                    continue
+                slot = s.online_store.begin_episode({"policy": "student"})
+                order = arrival.order
+                self._keep_student_episode(s, arrival.episode, slot, order.policy_steps, order.index)
+                self._after_student_episode(s)
         self._train_until(s, self._owed(s))
 
     def _owed(self, s: _Session) -> int:
@@ -416,7 +418,7 @@ class Run:
                                    "success": episode_success(ep), "gradient_steps": policy_steps}, slot=slot)
         s.online_eps.append(ep)
         s.online.add_episode(ep)
-        s.recorder.episode(s.progress.gradient_steps, s.used, ep)
+        s.recorder.episode(s.progress.gradient_steps, s.used, ep, policy_steps)
         if s.running_stats:
             self._fit_normalizer(s.online_eps, refit=True)
         s.progress.online_env_steps += len(ep["actions"])

@@ -37,11 +37,13 @@ class Recorder:
         for k, v in scalars.items():
             self.writer.add_scalar(f"train/{k}", v, step)
 
-    def episode(self, step: int, used: int, episode: dict[str, Any]) -> None:
-        """One student episode as it entered the replay: success, sparse and shaped return."""
+    def episode(self, step: int, used: int, episode: dict[str, Any], policy_steps: int) -> None:
+        """One student episode as it entered the replay at gradient step ``step``: success, sparse
+        and shaped return, and how many gradient steps its policy (of ``policy_steps``) was behind."""
         record = {"success": episode_success(episode), "return": float(np.sum(episode["rewards"])),
                   "shaped_return": float(np.sum(episode["shaped_rewards"]))}
-        self.event({"kind": "episode", "gradient_steps": step, "episodes_used": used, **record})
+        self.event({"kind": "episode", "gradient_steps": step, "episodes_used": used,
+                    "policy_lag": step - policy_steps, **record})
         for k in ("return", "shaped_return"):
             self.writer.add_scalar(f"student/{k}", record[k], used)
 
