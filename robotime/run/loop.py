@@ -271,11 +271,18 @@ class Run:
             return json.loads((self.out / RESULT).read_text())
         for message in self.config.ignored_settings().values():  # one line each, and the run goes on
             warnings.warn(message, IgnoredSetting, stacklevel=3)
-        start = time.time()
+        c, start = self.config, time.time()
         spec, limit = self._check_before_collecting()
         recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
-        with Fleet(self.config, self.ray_address, recorder.event) as fleet:  # no actors opened without episodes to act
-            s = self._open(spec, limit, self._teacher_episodes(spec, fleet), recorder)
+        teacher_store = EpisodeStore(self.teacher_data_dir(), spec) if c.n_offline else None
+        online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
+        with Fleet(c, self.ray_address, recorder.event) as fleet:
+            if c.actors and (len(online_store) < c.n_online or (teacher_store and len(teacher_store) < c.n_offline)):
+                fleet.pool()  # the robots start while the learner is built
+            learner = self._learner()
+            restored = self._restore(learner)
+            s = self._open(limit, self._teacher_episodes(teacher_store, fleet), online_store, recorder, learner,
+                           restored)
             with progress_bar(self.show_progress) as bar:
                 s.bar, s.task = bar, bar.add_task(self._describe(s), **self._progress_count(s))
                 self._offline_phase(s)
@@ -296,13 +303,12 @@ class Run:
         version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
         return dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version), limit
 
-    def _teacher_episodes(self, spec: dict[str, Any], fleet: Fleet) -> list[dict]:
-        """The run's n_offline teacher episodes (data D), collected into the shared store as needed,
-        by the fleet's actors where the run has actors."""
+    def _teacher_episodes(self, store: EpisodeStore | None, fleet: Fleet) -> list[dict]:
+        """The run's n_offline teacher episodes (data D), collected into their ``store`` (None: the
+        run has none) as needed, by the fleet's actors where the run has actors."""
         c = self.config
-        if not c.n_offline:
+        if store is None:
             return []
-        store = EpisodeStore(self.teacher_data_dir(), spec)
         if c.actors and len(store) < c.n_offline:
             collect_on_fleet(store, fleet.pool(), c.n_offline, c.seed, self.show_progress)
         else:
@@ -310,12 +316,12 @@ class Run:
         # The first n_offline slots: a store shared by concurrent runs may hold one more.
         return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
 
-    def _open(self, spec: dict[str, Any], limit: int, offline_eps: list[dict], recorder: Recorder) -> _Session:
-        """The student episodes on disk, both replays, the normaliser and the learner at its last
-        checkpoint; the run's start in its metrics."""
+    def _open(self, limit: int, offline_eps: list[dict], online_store: EpisodeStore, recorder: Recorder,
+              learner: Learner, restored: tuple[LearnerState, _Progress]) -> _Session:
+        """The student episodes on disk (in ``online_store``), both replays and the normaliser, for
+        the ``learner`` at its last checkpoint (``restored``); the run's start in its metrics."""
         c = self.config
         offline = Replay.from_episodes(offline_eps, offline=True) if offline_eps else Replay(2, offline=True)
-        online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
         online_store.discard_partial()
         stored = online_store.load_all()
         online_eps = [ep for ep, _ in stored]
@@ -330,8 +336,7 @@ class Run:
         # the objects hardly move: statistics follow all student episodes instead of freezing there.
         running_stats = not offline_eps
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
-        learner = self._learner()
-        state, progress = self._restore(learner)
+        state, progress = restored
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
                         "gradient_steps": progress.gradient_steps})
         # Past every stored episode's index (a serial run's are its slots), so no reset seed is used twice.

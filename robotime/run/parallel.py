@@ -85,7 +85,8 @@ class SimulatorActor:
     teacher distribution is stored with the episode) and the student's network."""
 
     def __init__(self, config: RunConfig, cwd: str) -> None:
-        os.chdir(cwd)  # a teacher file or run given by a relative path
+        if os.path.isdir(cwd):  # the driver's directory, where a relative teacher path points (on its machine)
+            os.chdir(cwd)
         self.env = make_env(config.task, config.triplet, obs_mode=OBS_MODE_OF_DATA[config.obs_mode],
                             image_size=config.image_size, reward="sparse")
         config = critic_support(config, self.env)  # the learner's networks, support included
