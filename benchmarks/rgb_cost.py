@@ -3,10 +3,11 @@
 (R-CRR updates per second, state batch 256 and vision batch 64).
 
 Per run of ``--budget`` episodes at offline fraction 0.5: the teacher half is collected once
-(serially, one core) and shared by every run of the same task, triplet and teacher; the student
-half comes from N actors, one core each, while the learner trains on its own cores. A run's
-wall time with actors is then about max(simulation / N, learner), the bound that
-``parallel_run.py`` measures against on ministack. Inference of the student's policy in the
+(the table gives it on one core; a run with N actors collects it on them, N at a time) and
+shared by every run of the same task, triplet and teacher; the student half comes from N
+actors, one core each, while the learner trains on its own cores. A run's wall time for the
+student half is then about max(simulation / N, learner), the bound that ``parallel_run.py``
+measures against on ministack. Inference of the student's policy in the
 actors is left out (a state policy's forward pass is well under a millisecond; the vision
 encoder's more). Prints a Markdown table.
 
