@@ -20,7 +20,7 @@ from robotime.run.collect import episode_seed
 from robotime.run.parallel import ActorPool, SimulatorActor
 from robotime.run.seeds import online_seed
 
-ROBOTS = {"robot-a": 1, "robot-b": 1}  # custom resources of the local Ray, one per robot, as a cluster's nodes hold them
+ROBOTS = {"robot-a": 1, "robot-b": 1}  # the local Ray's custom resources, one per robot, as a cluster's nodes hold them
 TINY = dict(hidden=(32, 32), batch_size=16, num_samples=4, eval_episodes=2, eval_episodes_during=1,
             offline_eval_every=5, checkpoint_every=1, method="r-crr", offline_fraction=0.5, updates_per_step=0.2,
             publish_every=10)

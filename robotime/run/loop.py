@@ -62,8 +62,8 @@ from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_s
 from robotime.run.contract import (ACTION_BOUNDS, action_bounds, check_env, critic_support, episode_limit,
                                    write_action_bounds)
 from robotime.run.datasets import dataset_dir
-from robotime.run.fleet import Fleet, collect_on_fleet
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
+from robotime.run.fleet import Fleet, collect_on_fleet
 from robotime.run.names import check_names
 from robotime.run.pace import Paced
 from robotime.run.parallel import ActorPool, Order, PublishedPolicy
@@ -277,7 +277,8 @@ class Run:
         teacher_store = EpisodeStore(self.teacher_data_dir(), spec) if c.n_offline else None
         online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
         with Fleet(c, self.ray_address, recorder.event) as fleet:
-            if c.actors and (len(online_store) < c.n_online or (teacher_store and len(teacher_store) < c.n_offline)):
+            lacking = len(online_store) < c.n_online or (teacher_store is not None and len(teacher_store) < c.n_offline)
+            if c.actors and lacking:
                 fleet.pool()  # the robots start while the learner is built
             learner = self._learner()
             restored = self._restore(learner)
