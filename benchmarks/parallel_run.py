@@ -28,26 +28,14 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from robotime.config import RunConfig  # noqa: E402
-from robotime.data.episodes import EpisodeStore  # noqa: E402
-from robotime.data.replay import MixedSampler, Replay  # noqa: E402
 from robotime.run.loop import train  # noqa: E402
 from robotime.run.parallel import PublishedPolicy, SimulatorActor  # noqa: E402
-from robotime.run.student import student_view  # noqa: E402
 from robotime.run.trained import load_trained  # noqa: E402
-
-
-def trained_seconds(run: Path) -> float:
-    """The run's wall time up to the end of training, from its ``metrics.jsonl``."""
-    events = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    ends = [e["wall_seconds"] for e in events if e["kind"] == "trained"]
-    if len(ends) != 1 or sum(e["kind"] == "start" for e in events) != 1:
-        raise SystemExit(f"{run} was resumed or is unfinished: delete it and run again for a timing")
-    return ends[0]
+from run_timing import learner_seconds, trained_seconds  # noqa: E402  (benchmarks/run_timing.py)
 
 
 def simulation_seconds(run: Path, config: RunConfig, episodes: int) -> float:
@@ -60,31 +48,6 @@ def simulation_seconds(run: Path, config: RunConfig, episodes: int) -> float:
     for i in range(episodes):
         actor.episode(policy, seed=1 + i, key=1 + i)
     return (time.perf_counter() - start) / episodes
-
-
-def learner_seconds(run: Path, config: RunConfig, updates: int) -> float:
-    """Seconds per gradient step (sampling included) on ``run``'s teacher and student episodes."""
-    trained, learner, state = load_trained(run)
-    teacher_store = EpisodeStore(trained.teacher_data_dir())
-    offline = Replay.from_episodes([teacher_store.load(i)[0] for i in teacher_store.indices()[: config.n_offline]],
-                                   offline=True)
-    online = Replay.from_episodes([e for e, _ in EpisodeStore(run / "online").load_all()], offline=False)
-    schedule_steps = learner.config.schedule_steps  # the share of D in a batch, as the run draws it
-    sampler = MixedSampler(offline, online, lambda step: trained.method.offline_fraction(step / schedule_steps))
-
-    def update(state, i: int):
-        batch = sampler.sample(np.random.default_rng(i), config.batch_size, config.n_step, config.discount,
-                               reward_key=config.method_row().reward_key, step=i)
-        batch = {**batch, **{k: student_view(batch[k], trained.keys, trained.normalizer,
-                                             trained.config.student_previous_action) for k in ("obs", "next_obs")}}
-        return learner.update(state, batch, jax.random.PRNGKey(i))[0]
-
-    state = jax.block_until_ready(update(state, 0))  # compiles
-    start = time.perf_counter()
-    for i in range(updates):
-        state = update(state, i)
-    jax.block_until_ready(state)
-    return (time.perf_counter() - start) / updates
 
 
 def main() -> None:
