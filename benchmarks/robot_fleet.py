@@ -17,8 +17,9 @@ max(robot_s / 4, learner_s), with success within the spread of the serial loop's
 
 Results: ``<out>/summary.json`` (those four, keyed by N as a string, with the serial successes,
 the ratios, each run's largest policy lag, its command and the machine's load before and after
-it), ``<out>/wall_vs_robots.png``, and the runs (``robots<N>/``, ``serial-s<seed>/``). A point
-whose run finished is read again, not rerun; one left unfinished must be deleted for a timing.
+it), ``<out>/wall_vs_robots.png``, and the runs (``robots<N>/``, with ``learner_s.json``, and
+``serial-s<seed>/``). A point whose run finished is read again, not rerun, and so is its learner's
+timing; one left unfinished must be deleted for a timing.
 
     python benchmarks/robot_fleet.py --serial-only   # the untimed serial runs first
     python benchmarks/robot_fleet.py                 # then the timed fleets, on a quiet machine
@@ -63,6 +64,19 @@ def train(settings: dict, out: Path) -> tuple[dict, list[str]]:
     return json.loads((out / "result.json").read_text()), command
 
 
+def learner_time(run: Path, updates: int) -> float:
+    """The learner's time alone for ``run``'s gradient steps: ``updates`` of them timed on its
+    episodes (``run_timing.learner_seconds``) and scaled, timed once and kept in
+    ``<run>/learner_s.json`` with the machine's load, so that a later call reads the same timing."""
+    path = run / "learner_s.json"
+    if not path.exists():
+        per_step = learner_seconds(run, RunConfig.load(run / "config.json"), updates)
+        path.write_text(json.dumps({"seconds_per_step": per_step, "updates_timed": updates,
+                                    "load_average_1_5_15": list(os.getloadavg())}) + "\n")
+    steps = json.loads((run / "result.json").read_text())["gradient_steps"]
+    return json.loads(path.read_text())["seconds_per_step"] * steps
+
+
 def largest_policy_lag(run: Path) -> int:
     """The most gradient steps a stored student episode's policy was behind the learner."""
     events = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
@@ -98,7 +112,7 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=96,
                         help="episodes (96: 48 teacher and 48 student episodes, in whole rounds of 1, 2 or 4 robots)")
     parser.add_argument("--control-hz", type=float, default=10.0, help="the robots' control rate (ministack's 10 Hz)")
-    parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4])
+    parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4], help="numbers of robots, run in this order")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--serial-seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--eval-episodes", type=int, default=100, help="the final evaluation's episodes")
@@ -132,28 +146,26 @@ def main() -> None:
         commands[str(n)] = shlex.join(command)
         print(f"{n} robots: {trained_seconds(runs[n]):.0f} s of training, success {results[n]['final_success']}")
 
-    robot_s = {results[n]["robot_seconds"] for n in args.robots}
+    robots = sorted(args.robots)  # run in the order given, reported in ascending order
+    robot_s = {results[n]["robot_seconds"] for n in robots}
     if len(robot_s) != 1:
         raise SystemExit(f"the runs' robot times differ: {robot_s}")
     (robot_s,) = robot_s
-    learner_s = {}
-    for n in args.robots:
-        config = RunConfig.load(runs[n] / "config.json")
-        learner_s[str(n)] = learner_seconds(runs[n], config, args.learner_updates) * results[n]["gradient_steps"]
-    wall_s = {str(n): trained_seconds(runs[n]) for n in args.robots}
+    learner_s = {str(n): learner_time(runs[n], args.learner_updates) for n in robots}
+    wall_s = {str(n): trained_seconds(runs[n]) for n in robots}
     spread = [min(serial.values()), max(serial.values())]
     summary = {
         "wall_s": wall_s, "robot_s": robot_s, "learner_s": learner_s,
-        "success": {str(n): results[n]["final_success"] for n in args.robots},
+        "success": {str(n): results[n]["final_success"] for n in robots},
         "budget": args.budget, "control_hz": args.control_hz, "seed": args.seed,
-        "deployed": results[args.robots[0]]["deployed"],
+        "deployed": results[robots[0]]["deployed"],
         "serial_success": serial, "serial_spread": spread,
-        "within_serial_spread": {str(n): spread[0] <= results[n]["final_success"] <= spread[1] for n in args.robots},
-        "wall_over_bound": {str(n): wall_s[str(n)] / max(robot_s / n, learner_s[str(n)]) for n in args.robots},
-        "wall_over_one_robot": {str(n): wall_s[str(n)] / wall_s["1"] for n in args.robots} if "1" in wall_s else None,
-        "gradient_steps": {str(n): results[n]["gradient_steps"] for n in args.robots},
-        "policy_lag_max": {str(n): largest_policy_lag(runs[n]) for n in args.robots},
-        "learner_updates_timed": args.learner_updates, "cpus": os.cpu_count(), "load_average_1_5_15": load,
+        "within_serial_spread": {str(n): spread[0] <= results[n]["final_success"] <= spread[1] for n in robots},
+        "wall_over_bound": {str(n): wall_s[str(n)] / max(robot_s / n, learner_s[str(n)]) for n in robots},
+        "wall_over_one_robot": {str(n): wall_s[str(n)] / wall_s["1"] for n in robots} if "1" in wall_s else None,
+        "gradient_steps": {str(n): results[n]["gradient_steps"] for n in robots},
+        "policy_lag_max": {str(n): largest_policy_lag(runs[n]) for n in robots},
+        "cpus": os.cpu_count(), "load_average_1_5_15": load,
         "commands": commands,
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
