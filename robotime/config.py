@@ -147,7 +147,8 @@ class ActingConfig:
               "is a hung robot's: the actor is killed and replaced, the episode neither stored nor counted; choose "
               "it longer than any healthy episode. None: no timeout")
     publish_every: int = setting(100, "with actors, the learner publishes its policy every this many gradient "
-                                      "steps; an actor starts each episode with the newest")
+                                      "steps, and whenever it has caught up with its episodes; an actor starts each "
+                                      "episode with the newest")
     max_update_lag: int = setting(1000, "with actors, no new episode starts while the learner owes more than this "
                                         "many gradient steps")
 

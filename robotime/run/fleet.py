@@ -51,13 +51,14 @@ class Fleet:
         self._stack.close()
 
 
-def collect_on_fleet(store: EpisodeStore, pool: ActorPool, episodes: int, seed: int,
-                     show_progress: bool = True) -> EpisodeStore:
+def collect_on_fleet(store: EpisodeStore, pool: ActorPool, episodes: int, seed: int, show_progress: bool = True,
+                     meanwhile: Callable[[], None] | None = None) -> EpisodeStore:
     """Fill ``store`` with ``episodes`` teacher episodes of the dataset with seed ``seed``, one
     on each idle actor, the way ``run.collect.collect_into_store`` does in one process: completed
     ones already there count, cut-off slots are collected again, and each slot is claimed before
     its episode starts, so a store shared by concurrent runs gets each slot once. A slot lost with
-    its actor is given up and collected again, from the same start."""
+    its actor is given up and collected again, from the same start. ``meanwhile`` is called once
+    the first episodes are under way (the run builds its learner while its robots act)."""
     discard_cut_off(store)
     meta = teacher_meta(store)
     with progress_bar(show_progress and len(store) < episodes) as bar:
@@ -66,6 +67,9 @@ def collect_on_fleet(store: EpisodeStore, pool: ActorPool, episodes: int, seed: 
         while len(store) < episodes or pool.in_flight:
             while pool.idle and len(store) + pool.in_flight < episodes:
                 pool.start(Order(store.begin_episode(meta)))
+            if meanwhile is not None:
+                meanwhile()
+                meanwhile = None
             for arrival in pool.arrivals(wait=True):
                 slot = arrival.order.index
                 if arrival.episode is None:

@@ -39,7 +39,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import jax
@@ -79,6 +79,9 @@ from robotime.teachers.registry import make_teacher, teacher_key, teacher_versio
 PROGRESS, RESULT = "progress.json", "result.json"
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
 OVERRUN_WARNING = 0.1  # share of paced steps slower than their period that earns a warning
+# With actors, the learner looks for robots back after every stretch of this many gradient steps
+# (or of fused_updates, if more), so that a robot waits no longer than that for its next episode.
+DISPATCH_STEPS = 10
 
 
 def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
@@ -279,11 +282,11 @@ class Run:
         with Fleet(c, self.ray_address, recorder.event) as fleet:
             lacking = len(online_store) < c.n_online or (teacher_store is not None and len(teacher_store) < c.n_offline)
             if c.actors and lacking:
-                fleet.pool()  # the robots start while the learner is built
-            learner = self._learner()
-            restored = self._restore(learner)
-            s = self._open(limit, self._teacher_episodes(teacher_store, fleet), online_store, recorder, learner,
-                           restored)
+                fleet.pool()  # the robots start at once, and get their first teacher episodes as they are ready
+            built: list[tuple[Learner, tuple[LearnerState, _Progress]]] = []  # the learner at its last checkpoint
+            offline_eps = self._teacher_episodes(teacher_store, fleet, lambda: built.append(self._built_learner()))
+            (learner, restored), = built
+            s = self._open(limit, offline_eps, online_store, recorder, learner, restored)
             with progress_bar(self.show_progress) as bar:
                 s.bar, s.task = bar, bar.add_task(self._describe(s), **self._progress_count(s))
                 self._offline_phase(s)
@@ -304,15 +307,23 @@ class Run:
         version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
         return dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version), limit
 
-    def _teacher_episodes(self, store: EpisodeStore | None, fleet: Fleet) -> list[dict]:
+    def _built_learner(self) -> tuple[Learner, tuple[LearnerState, _Progress]]:
+        """The run's learner and its state and progress at the last checkpoint."""
+        learner = self._learner()
+        return learner, self._restore(learner)
+
+    def _teacher_episodes(self, store: EpisodeStore | None, fleet: Fleet,
+                          meanwhile: Callable[[], None]) -> list[dict]:
         """The run's n_offline teacher episodes (data D), collected into their ``store`` (None: the
-        run has none) as needed, by the fleet's actors where the run has actors."""
+        run has none) as needed, by the fleet's actors where the run has actors; ``meanwhile`` is
+        called once, while the fleet acts its first teacher episodes, else before collecting."""
         c = self.config
-        if store is None:
-            return []
-        if c.actors and len(store) < c.n_offline:
-            collect_on_fleet(store, fleet.pool(), c.n_offline, c.seed, self.show_progress)
+        if store is not None and c.actors and len(store) < c.n_offline:
+            collect_on_fleet(store, fleet.pool(), c.n_offline, c.seed, self.show_progress, meanwhile)
         else:
+            meanwhile()
+            if store is None:
+                return []
             collect_into_store(store, self.collect_env, self.teacher, c.n_offline, c.seed, self.show_progress)
         # The first n_offline slots: a store shared by concurrent runs may hold one more.
         return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
@@ -382,7 +393,9 @@ class Run:
         (run/parallel.py): episode i starts from the serial loop's reset seed of slot i. The
         learner never trains ahead of the episodes it holds (it waits for the next), and no
         episode starts while it owes more than ``max_update_lag`` gradient steps (the actors
-        wait), so a finished run has taken the serial loop's gradient steps."""
+        wait), so a finished run has taken the serial loop's gradient steps. It trains in short
+        stretches (``DISPATCH_STEPS``), giving each robot back its next episode in between, and
+        publishes its policy every ``publish_every`` steps and whenever it has caught up."""
         import ray  # only a run with actors pays for importing it
 
         c = self.config
@@ -401,8 +414,11 @@ class Run:
                 s.next_index += 1
             behind = self._owed(s) > s.progress.gradient_steps
             if behind:
-                self._train_until(s, min(self._owed(s), s.progress.gradient_steps + c.publish_every))
-                policy, policy_steps = publish()
+                stretch = max(DISPATCH_STEPS, c.fused_updates)
+                self._train_until(s, min(self._owed(s), s.progress.gradient_steps + stretch))
+                steps = s.progress.gradient_steps
+                if steps - policy_steps >= c.publish_every or steps == self._owed(s):
+                    policy, policy_steps = publish()
             for arrival in pool.arrivals(wait=not behind):
                 if arrival.episode is None:  # lost with its actor (recorded); its index is not started again
                     continue
