@@ -13,13 +13,15 @@ episodes, ``--learner-updates`` of them timed after the runs and scaled to the r
 ``success``, the deployed controller's. The bounds a fleet can reach are robot_s / N and
 learner_s; the goal: with 4 robots at most 0.3x the 1-robot wall time and at most 1.15x
 max(robot_s / 4, learner_s), with success within the spread of the serial loop's over seeds
-(``--serial-seeds``, unpaced runs of the same setting, untimed).
+(``--serial-seeds``, unpaced runs of the same setting, untimed), and, with ``--fleet-seeds``,
+the largest fleet's over seeds too (untimed, after the rest).
 
 Results: ``<out>/summary.json`` (those four, keyed by N as a string, with the serial successes,
 the ratios, each run's largest policy lag, its command and the machine's load before and after
-it), ``<out>/wall_vs_robots.png``, and the runs (``robots<N>/``, with ``learner_s.json``, and
-``serial-s<seed>/``). A point whose run finished is read again, not rerun, and so is its learner's
-timing; one left unfinished must be deleted for a timing.
+it), ``<out>/wall_vs_robots.png``, and the runs (``robots<N>/``, with ``learner_s.json`` and
+``load.json``,
+``robots<N>-s<seed>/`` and ``serial-s<seed>/``). A point whose run finished is read again, not
+rerun, and so is its learner's timing; one left unfinished must be deleted for a timing.
 
     python benchmarks/robot_fleet.py --serial-only   # the untimed serial runs first
     python benchmarks/robot_fleet.py                 # then the timed fleets, on a quiet machine
@@ -64,6 +66,17 @@ def train(settings: dict, out: Path) -> tuple[dict, list[str]]:
     return json.loads((out / "result.json").read_text()), command
 
 
+def fleet(base: dict, robots: int, seed: int, hz: float, out: Path, run: Path) -> tuple[dict, list[str]]:
+    """A run of ``base`` with seed ``seed`` on ``robots`` paced robots into ``run``, with a dataset
+    cache of its own, so that its robots collect its teacher episodes."""
+    cache = out / "datasets" / run.name
+    cache.mkdir(parents=True, exist_ok=True)
+    # The teacher's evaluation, the same episodes for every run of this seed, is computed once.
+    for done in (out / "datasets" / "serial").glob(f"teacher-eval-*-s{seed}.json"):
+        shutil.copy(done, cache / done.name)
+    return train({**base, "seed": seed, "actors": robots, "control_hz": hz, "dataset_cache": str(cache)}, run)
+
+
 def learner_time(run: Path, updates: int) -> float:
     """The learner's time alone for ``run``'s gradient steps: ``updates`` of them timed on its
     episodes (``run_timing.learner_seconds``) and scaled, timed once and kept in
@@ -77,10 +90,20 @@ def learner_time(run: Path, updates: int) -> float:
     return json.loads(path.read_text())["seconds_per_step"] * steps
 
 
+def events(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
 def largest_policy_lag(run: Path) -> int:
     """The most gradient steps a stored student episode's policy was behind the learner."""
-    events = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    return max(e["policy_lag"] for e in events if e["kind"] == "episode")
+    return max(e["policy_lag"] for e in events(run) if e["kind"] == "episode")
+
+
+def halves(run: Path) -> dict[str, float]:
+    """A run's training in two: from its start until the teacher data is whole and the learner
+    ready (the robots' start-up included), and from there to its last gradient step."""
+    (start,) = [e["wall_seconds"] for e in events(run) if e["kind"] == "start"]
+    return {"teacher_s": start, "student_s": trained_seconds(run) - start}
 
 
 def plot(summary: dict, path: Path) -> None:
@@ -117,6 +140,8 @@ def main() -> None:
     parser.add_argument("--serial-seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--eval-episodes", type=int, default=100, help="the final evaluation's episodes")
     parser.add_argument("--learner-updates", type=int, default=1000, help="gradient steps timed for learner_s")
+    parser.add_argument("--fleet-seeds", type=int, nargs="*", default=[],
+                        help="more seeds of the largest fleet, for its success over seeds (untimed; after the rest)")
     parser.add_argument("--serial-only", action="store_true", help="run the untimed serial runs and stop")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/robot_fleet"))
     args = parser.parse_args()
@@ -132,17 +157,13 @@ def main() -> None:
 
     results, commands, load, runs = {}, {}, {}, {}
     for n in args.robots:
-        cache = args.out / "datasets" / f"robots{n}"  # no teacher episodes: this fleet's robots collect them
-        cache.mkdir(parents=True, exist_ok=True)
-        # The teacher's evaluation, the same episodes for every run of this seed, is computed once.
-        for done in (args.out / "datasets" / "serial").glob(f"teacher-eval-*-s{args.seed}.json"):
-            shutil.copy(done, cache / done.name)
-        settings = {**base, "seed": args.seed, "actors": n, "control_hz": args.control_hz,
-                    "dataset_cache": str(cache)}
         runs[n] = args.out / f"robots{n}"
-        before = os.getloadavg()
-        results[n], command = train(settings, runs[n])
-        load[str(n)] = {"before": list(before), "after": list(os.getloadavg())}
+        record, before = runs[n] / "load.json", list(os.getloadavg())  # the load while the point ran, kept with it
+        fresh = not (runs[n] / "result.json").exists()
+        results[n], command = fleet(base, n, args.seed, args.control_hz, args.out, runs[n])
+        if fresh:
+            record.write_text(json.dumps({"before": before, "after": list(os.getloadavg())}) + "\n")
+        load[str(n)] = json.loads(record.read_text())
         commands[str(n)] = shlex.join(command)
         print(f"{n} robots: {trained_seconds(runs[n]):.0f} s of training, success {results[n]['final_success']}")
 
@@ -153,18 +174,24 @@ def main() -> None:
     (robot_s,) = robot_s
     learner_s = {str(n): learner_time(runs[n], args.learner_updates) for n in robots}
     wall_s = {str(n): trained_seconds(runs[n]) for n in robots}
+    most = max(robots)  # the largest fleet's success over seeds, beside the serial loop's (untimed)
+    over_seeds = {str(args.seed): results[most]["final_success"]}
+    for seed in args.fleet_seeds:
+        run = args.out / f"robots{most}-s{seed}"
+        over_seeds[str(seed)] = fleet(base, most, seed, args.control_hz, args.out, run)[0]["final_success"]
     spread = [min(serial.values()), max(serial.values())]
     summary = {
         "wall_s": wall_s, "robot_s": robot_s, "learner_s": learner_s,
         "success": {str(n): results[n]["final_success"] for n in robots},
         "budget": args.budget, "control_hz": args.control_hz, "seed": args.seed,
         "deployed": results[robots[0]]["deployed"],
-        "serial_success": serial, "serial_spread": spread,
+        "serial_success": serial, "serial_spread": spread, f"success_{most}_robots_over_seeds": over_seeds,
         "within_serial_spread": {str(n): spread[0] <= results[n]["final_success"] <= spread[1] for n in robots},
         "wall_over_bound": {str(n): wall_s[str(n)] / max(robot_s / n, learner_s[str(n)]) for n in robots},
         "wall_over_one_robot": {str(n): wall_s[str(n)] / wall_s["1"] for n in robots} if "1" in wall_s else None,
         "gradient_steps": {str(n): results[n]["gradient_steps"] for n in robots},
         "policy_lag_max": {str(n): largest_policy_lag(runs[n]) for n in robots},
+        "halves": {str(n): halves(runs[n]) for n in robots},
         "cpus": os.cpu_count(), "load_average_1_5_15": load,
         "commands": commands,
     }
