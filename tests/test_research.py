@@ -133,8 +133,7 @@ def test_placement_feature_adds_red_in_blues_frame(diagnostics, variant_run, tin
     env = module.WithRedInBlueFrame(make_env("ministack", "2", obs_mode="state"))
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs) and obs[module.BLUE_FRAME_KEY].shape == (2,)
-    out = tmp_path / "r-crr-s0"
-    shutil.copytree(variant_run, out)
+    out = tmp_path / "r-crr-s0"  # a run of its own: the wrapped env is recorded in its config
     run_main(module, ["--method", "r-crr", "--budget", 2, "--out", out])  # the run's env passes the contract
     assert json.loads((out / "placement_feature.json").read_text())["feature"] == module.BLUE_FRAME_KEY
 
@@ -169,6 +168,15 @@ def test_critic_choice(diagnostics, variant_run, capsys):
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for name in ("choice", "choice+samples"):
         assert 0.0 <= row[name] <= row[name + "_any_step"] <= 1.0 and 0.0 <= row[name + "_teacher_taken"] <= 1.0
+
+
+def test_stack_loss_sorts_a_teachers_and_a_runs_episodes(diagnostics, variant_run, tmp_path):
+    module = diagnostics("stack_loss")
+    for source in (["--teacher", "generalist", "--triplet", 2], ["--run", variant_run]):
+        run_main(module, [*source, "--episodes", 1, "--out", tmp_path / "loss.json"])
+        row = json.loads((tmp_path / "loss.json").read_text())
+        ends = row["never_stacked"] + sum(kind["episodes"] for kind in row["lost"].values())
+        assert row["episodes"] == 1 and ends + round(row["success"]) == 1
 
 
 def test_every_diagnostic_has_a_smoke_test():

@@ -78,10 +78,10 @@ def test_an_option_the_method_ignores_is_warned_about_in_one_line_and_the_run_go
         started(Run(tiny(tmp_path, method="r-crr", offline_updates=5000, offline_eval_every=20_000), tmp_path / "a",
                     show_progress=False))
     assert sorted(str(w.message) for w in warned) == [
-        "RunConfig.offline_eval_every=20000 is ignored: it applies to an offline phase (bc, crr, awac) or a warm-up "
-        "(warmup_updates), not r-crr",
-        "RunConfig.offline_updates=5000 is ignored: it applies to the methods with an offline phase (bc, crr, awac), "
-        "not r-crr"]
+        "RunConfig.offline_eval_every=20000 is ignored: it applies to an offline phase (bc, crr, awac), a warm-up "
+        "(warmup_updates) or a teacher trained from demonstrations (teacher 'bc:DATASET'), not r-crr",
+        "RunConfig.offline_updates=5000 is ignored: it applies to the methods with an offline phase (bc, crr, awac) "
+        "and a teacher trained from demonstrations (teacher 'bc:DATASET'), not r-crr"]
     recwarn.clear()
     started(Run(tiny(tmp_path, method="r-crr", offline_eval_every=20_000, warmup_updates=10), tmp_path / "b",
                 show_progress=False))  # a warm-up evaluates every offline_eval_every steps
@@ -498,7 +498,9 @@ def test_an_environment_with_only_a_reward_and_is_success_gets_the_rest_from_the
 
     result = train(tiny(tmp_path, method="bc", budget=2, offline_fraction=1.0, offline_updates=2), tmp_path / "run",
                    env=TimeLimit(Plain(), 8), teacher=_Still(ActionLayout(4, gripper=False)), show_progress=False)
-    assert (result["task"], result["triplet"], result["teacher"]) == ("Plain", None, "_Still")  # what ran, not ministack
+    assert (result["task"], result["triplet"], result["teacher"]) == ("Plain", None, "<_Still>")  # what ran, not ministack
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())["run"]
+    assert (stored["env"], stored["teacher"]) == ("<Plain>", "<_Still>") and "task" not in stored  # objects, by name
     episode = EpisodeStore(tmp_path / "run" / "offline").load(0)[0]
     assert list(episode["rewards"]) == [0, 0, 1, 1, 1, 1, 1, 1]  # the sparse reward is the env's reward
     assert list(episode["shaped_rewards"]) == list(episode["rewards"])  # and the shaped one, without its own
@@ -554,4 +556,4 @@ def test_a_run_stores_the_support_it_derived_and_a_user_env_without_a_reward_ran
     result = train(given, tmp_path / "given", env=TimeLimit(Costs(), 4), teacher=still, show_progress=False,
                    task_name="my-arm")
     assert RunConfig.load(tmp_path / "given" / "config.json").critic_v_min == -5.0
-    assert (result["task"], result["teacher"]) == ("my-arm", "_Still")  # the name the user gave
+    assert (result["task"], result["env"], result["teacher"]) == ("my-arm", "<my-arm>", "<_Still>")  # the user's name

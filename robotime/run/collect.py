@@ -1,4 +1,5 @@
-"""Collecting teacher episodes into an episode store, resumably.
+"""Filling an episode store with teacher data, resumably: teacher episodes collected, or demonstrations
+imported and relabelled.
 
 Teacher episode ``slot`` of a dataset with seed ``seed`` starts from reset seed
 ``episode_seed(seed, slot)`` and samples its actions with ``numpy.random.default_rng([seed,
@@ -8,20 +9,24 @@ fleet's actor (run/fleet.py), and a slot collected again replays the same start.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 import gymnasium as gym
 
-from robotime.data.episodes import EpisodeStore, episode_success, layout_spec, obs_spec
+from robotime.data.demonstrations import episode_of as demonstration_episode, open_demonstrations
+from robotime.data.episodes import EpisodeStore, StoreError, episode_success, layout_spec, obs_spec
 from robotime.progress import progress_bar
 from robotime.spaces import action_layout
 from robotime.run.actors import rollout, teacher_actor
-from robotime.tasks.registry import make_env
-from robotime.teachers.base import Teacher, check_teacher
-from robotime.teachers.registry import make_teacher, teacher_version
+from robotime.config import RunSpec
+from robotime.run.contract import check_env
+from robotime.run.sources import source_env, source_teacher, teacher_version_of
+from robotime.teachers.base import Teacher, check_teacher, check_teacher_params
 
 OBS_MODE_OF_DATA = {"state": "state", "vision": "both"}  # vision students keep the teacher's privileged state
+SOURCE_KEYS = ("task", "triplet", "env", "env_kwargs", "teacher")  # what a store's episodes record of their source
 
 
 def episode_seed(seed: int, slot: int) -> int:
@@ -37,8 +42,7 @@ def teacher_episode(env: gym.Env, teacher: Teacher, seed: int, slot: int) -> dic
 
 def teacher_meta(store: EpisodeStore) -> dict:
     """The metadata every teacher episode of ``store`` carries (besides its seed and success)."""
-    spec = store.spec
-    return {"task": spec.get("task"), "triplet": spec.get("triplet"), "teacher": spec.get("teacher"), "policy": "teacher"}
+    return {**{k: store.spec[k] for k in SOURCE_KEYS if k in store.spec}, "policy": "teacher"}
 
 
 def discard_cut_off(store: EpisodeStore) -> None:
@@ -69,19 +73,51 @@ def collect_into_store(store: EpisodeStore, env: gym.Env, teacher: Teacher, epis
     return store
 
 
-def dataset_spec(task: str, triplet: str, teacher: str, seed: int, env: gym.Env, version: str) -> dict:
-    """The spec of a teacher dataset: what it was collected with (``version``: the
+def import_demonstrations(store: EpisodeStore, source: str, teacher: Teacher | None, episodes: int,
+                          bounds: tuple[np.ndarray, np.ndarray], show_progress: bool = True) -> EpisodeStore:
+    """Fill ``store`` with the first ``episodes`` episodes of the demonstrations ``source``
+    (robotime.data.demonstrations; ``bounds``: the environment's continuous action bounds, which
+    their actions are in), each relabelled as it is stored: its teacher distribution is
+    ``teacher``'s at each of its states, and so is its behaviour distribution, the demonstrator's
+    being unknown (a teacher trained from the demonstrations, ``bc:DATASET``, is the estimate of
+    it); with no teacher both stay unknown (NaN). Episodes already there count, so an import resumes."""
+    dataset = open_demonstrations(source)
+    if dataset.total_episodes < episodes:
+        raise StoreError(f"the demonstrations {source!r} hold {dataset.total_episodes} episodes, and the run's teacher "
+                         f"data takes {episodes}: lower the budget or the offline fraction")
+    store.discard_partial()
+    meta = {**{k: store.spec[k] for k in SOURCE_KEYS if k in store.spec}, "policy": "demonstrations",
+            "demonstrations": source}
+    with progress_bar(show_progress and len(store) < episodes) as bar:
+        job = bar.add_task(f"demonstrations -> {store.directory}", total=episodes, completed=min(len(store), episodes))
+        while len(store) < episodes:
+            slot = store.begin_episode(meta)
+            ep = demonstration_episode(dataset[slot], store.spec["obs"], store.layout, bounds)
+            if teacher is not None:
+                params = {k: np.asarray(v, np.float32)
+                          for k, v in teacher({k: v[:-1] for k, v in ep["obs"].items()}).params().items()}
+                check_teacher_params(params, f"at step {{step}} of demonstration {slot}")
+                ep = {**ep, "teacher": params, "behaviour": params}
+            store.append(ep, {**meta, "index": slot, "success": episode_success(ep)}, slot=slot)
+            bar.update(job, completed=len(store))
+    return store
+
+
+def dataset_spec(source: dict[str, Any], seed: int, env: gym.Env, version: str) -> dict:
+    """The spec of a teacher dataset: what it was collected with (``source``: the run's
+    ``RunSpec.source()``, its task and triplet or its env entry, and its teacher; ``version``: the
     teacher's, ``robotime.teachers.registry.teacher_version``) and what it holds."""
-    return {"task": task, "triplet": str(triplet), "teacher": teacher, "teacher_version": version,
-            "policy": "teacher", "seed": seed,
+    source = {**source, "triplet": str(source["triplet"])} if "triplet" in source else source
+    return {**source, "teacher_version": version, "policy": "teacher", "seed": seed,
             "obs": obs_spec(env.observation_space), **layout_spec(action_layout(env))}
 
 
-def collect_teacher_episodes(task: str, triplet: str, teacher_name: str, episodes: int, out: str | Path,
-                             seed: int = 0, obs_mode: str = "state", image_size: int = 64,
+def collect_teacher_episodes(spec: RunSpec, episodes: int, out: str | Path,
                              show_progress: bool = True) -> EpisodeStore:
-    """Fill the store ``out`` with ``episodes`` episodes of a named teacher on a task."""
-    env = make_env(task, triplet, obs_mode=OBS_MODE_OF_DATA[obs_mode], image_size=image_size)
-    store = EpisodeStore(out, dataset_spec(task, triplet, teacher_name, seed, env,
-                                           teacher_version(task, teacher_name)))
-    return collect_into_store(store, env, make_teacher(task, teacher_name, triplet), episodes, seed, show_progress)
+    """Fill the store ``out`` with ``episodes`` episodes of the teacher of a run's ``spec``
+    (``RunConfig.run``: its task and triplet or env entry, teacher, observations and seed)."""
+    env = source_env(spec, OBS_MODE_OF_DATA[spec.obs_mode])
+    if spec.env:  # an env of one's own, read as runs read it (run/contract.py)
+        env = check_env(env)
+    store = EpisodeStore(out, dataset_spec(spec.source(), spec.seed, env, teacher_version_of(spec)))
+    return collect_into_store(store, env, source_teacher(spec), episodes, spec.seed, show_progress)

@@ -15,6 +15,17 @@ leaves in ``out``:
     tb/                the same metrics for TensorBoard
     result.json        the final result; with ``control_hz``, ``robot_seconds`` too: the robot
                        time of the budget's episodes, their steps times the control period
+    offline/           the teacher episodes, where they are the run's own: for a user's
+                       environment or teacher, and for demonstrations (their first n_offline
+                       episodes, relabelled by the run's teacher)
+    teacher/           with teacher ``bc:DATASET``: the run of BC on every demonstration of
+                       DATASET, without a teacher, whose policy is this run's teacher
+
+Demonstrations (``RunConfig.demonstrations``, robotime/data/demonstrations.py) stand in for the
+teacher's rollouts as the run's teacher data; with teacher ``none`` no teacher is queried, so a
+student step's teacher distribution is unknown (NaN) and the methods that would read it are
+refused (``RunConfig``), and with ``bc:DATASET`` the teacher is BC trained on them. Settings left
+None for the environment's reward (``n_step``) are fitted to it (robotime/run/env_defaults.py).
 
 With ``control_hz`` the run collects (teacher and student episodes) through ``run.pace.Paced``,
 each step taking the period a robot would; evaluation is not the budget's robot time and runs
@@ -33,6 +44,7 @@ loaded to act or evaluated again (``run.trained``).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -47,9 +59,11 @@ import jax.numpy as jnp
 import numpy as np
 from tensorboardX import SummaryWriter
 
-from robotime.agents.learner import CHECKPOINT_FILE, Learner, LearnerState
+from robotime.agents.learner import CHECKPOINT_FILE, Learner, LearnerConfig, LearnerState
 from robotime.agents.methods import Method
-from robotime.config import ConfigError, IgnoredSetting, RunConfig, TrainingDiverged
+from robotime.config import (ConfigError, EvaluationConfig, IgnoredSetting, RunConfig, TrainingConfig,
+                             TrainingDiverged)
+from robotime.data.demonstrations import NO_TEACHER, bc_dataset, open_demonstrations
 from robotime.data.episodes import EpisodeStore, episode_success
 from robotime.data.normalization import ObsNormalizer
 from robotime.data.replay import MixedSampler, Replay
@@ -58,10 +72,11 @@ from robotime.gripper import DeterministicController
 from robotime.progress import progress_bar
 from robotime.run.actors import rollout
 from robotime.run.budget import updates_due
-from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec
+from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec, import_demonstrations
 from robotime.run.contract import (ACTION_BOUNDS, action_bounds, check_env, critic_support, episode_limit,
                                    write_action_bounds)
 from robotime.run.datasets import dataset_dir
+from robotime.run.env_defaults import fit_defaults, fitted_line
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
 from robotime.run.fleet import Fleet, collect_on_fleet
 from robotime.run.names import check_names
@@ -70,13 +85,14 @@ from robotime.run.parallel import ActorPool, Order, PublishedPolicy
 from robotime.run.recorder import Recorder
 from robotime.run.results import CONTROLLERS, controller_fields, deployed_controller
 from robotime.run.seeds import online_key, online_seed
+from robotime.run.sources import own_teacher, recorded, source_env, source_teacher, teacher_version_of
 from robotime.run.student import ProposalController, build_learner, student_actor, student_keys, student_view
 from robotime.spaces import action_layout, batch_obs
-from robotime.tasks.registry import make_env
 from robotime.teachers.base import Teacher, check_teacher
-from robotime.teachers.registry import make_teacher, teacher_key, teacher_version
+from robotime.teachers.registry import policy_loader, teacher_key
 
 PROGRESS, RESULT = "progress.json", "result.json"
+TEACHER_RUN = "teacher"  # the run of a teacher trained from demonstrations (teacher 'bc:DATASET')
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
 OVERRUN_WARNING = 0.1  # share of paced steps slower than their period that earns a warning
 # With actors, the learner looks for robots back after every stretch of this many gradient steps
@@ -138,42 +154,71 @@ class Run:
     def __init__(self, config: RunConfig, out: str | Path, env: gym.Env | None = None,
                  teacher: Teacher | None = None, eval_env: gym.Env | None = None,
                  show_progress: bool = True, task_name: str | None = None, ray_address: str | None = None):
-        self.config, self.out, self.show_progress = config, Path(out), show_progress
+        self.out, self.show_progress = Path(out), show_progress
         self.task_name, self.ray_address = task_name, ray_address
         self.method: Method = config.method_row()
-        self.custom_env = env is not None
-        self.custom_teacher = teacher is not None  # its data and evaluations stay in this run's directory
+        config = recorded(config, env, teacher, task_name)  # objects under their entries (run/sources.py)
+        self.custom_env = bool(config.env)  # an env of one's own, object or entry
+        # A teacher of one's own: its data and evaluations stay in this run's directory.
+        self.custom_teacher = teacher is not None or own_teacher(config.run)
+        self.given_envs = env, eval_env  # as the user gave them, for the run of a teacher from demonstrations
         if config.actors and (self.custom_env or self.custom_teacher):
-            raise ConfigError("actors build the run's environment and teacher in their own processes, which a "
-                              "user's env or teacher object cannot reach: use RunConfig.actors=0 with them")
-        check_names(config, task=not self.custom_env, teacher=not self.custom_teacher)
-        data_mode = OBS_MODE_OF_DATA[config.obs_mode]
+            raise ConfigError("actors build robotime's own tasks and teachers in their own processes; a run on an env "
+                              "or a teacher of one's own (an object or an entry) is serial: use RunConfig.actors=0 "
+                              "with them")
+        if config.actors and config.demonstrations:
+            raise ConfigError("actors build the run's teacher by its name in their own processes, and a run on "
+                              "demonstrations has a teacher of its own ('none' or 'bc:DATASET'): use RunConfig.actors=0 "
+                              "with demonstrations")
+        # A new run's teacher is checked before anything is built; a run loaded again builds it where
+        # first needed (the ``teacher`` property), so that acting or auditing its critic needs none.
+        check_names(config, task=env is None, teacher=teacher is None and not (self.out / "config.json").exists())
+        self._teacher = teacher
+        if env is None and config.env:  # an entry's env is one of one's own, as an object given is
+            env = source_env(config.run, OBS_MODE_OF_DATA[config.obs_mode])
         # A user's environment is checked against the contract (run/contract.py) before anything is collected.
-        self.env = check_env(env) if env is not None else make_env(
-            config.task, config.triplet, obs_mode=data_mode, image_size=config.image_size, reward="sparse")
+        self.env = check_env(env) if env is not None else source_env(config.run, OBS_MODE_OF_DATA[config.obs_mode])
         self.action_bounds = action_bounds(env if env is not None else self.env)  # before check_env rescaled them
-        self.eval_env = check_env(eval_env) if eval_env is not None else (self.env if self.custom_env else make_env(
-            config.task, config.triplet, obs_mode=config.obs_mode, image_size=config.image_size))
-        self.config = config = critic_support(config, self.env)  # stored complete: a resume compares numbers
+        self.eval_env = check_env(eval_env) if eval_env is not None else (
+            self.env if self.custom_env else source_env(config.run, config.obs_mode))
+        stored = RunConfig.load(self.out / "config.json") if (self.out / "config.json").exists() else None
+        config = critic_support(config, self.env)  # stored complete: a resume compares numbers
+        self.config, self.fitted = fit_defaults(config, self.env, stored)  # n_step for the env's reward
+        config = self.config
         # What the budget's episodes are collected on: the env at a robot's pace where one is set.
         self.collect_env = Paced(self.env, config.control_hz) if config.control_hz else self.env
-        self.teacher = teacher or make_teacher(config.task, config.teacher, config.triplet)
         self.keys = student_keys(self.env.observation_space, config.obs_mode, config.student_previous_action)
         if config.student_previous_action == "gripper" and not action_layout(self.env).gripper:
             raise ConfigError("student_previous_action='gripper' needs a gripper, and the environment's actions have "
                               "none: use 'all' or 'none'")
         self.deployed = deployed_controller(config.deploy, action_layout(self.env))
         self.normalizer: ObsNormalizer | None = None
-        self._check_directory()
+        self._check_directory(stored)
+
+    @functools.cached_property
+    def teacher(self) -> Teacher | None:
+        """The run's teacher: the object it was given, else the one its config names, built when
+        first needed: none for ``none`` (demonstrations alone), BC trained on demonstrations for
+        ``bc:DATASET`` (``_bc_teacher``)."""
+        if self._teacher is not None:
+            return self._teacher
+        c = self.config
+        if c.teacher == NO_TEACHER:
+            return None
+        dataset = bc_dataset(c.teacher)
+        if dataset:
+            return self._bc_teacher(dataset)
+        check_names(c, task=False)
+        return source_teacher(c.run)
 
     # -- set-up ----------------------------------------------------------------------
-    def _check_directory(self) -> None:
+    def _check_directory(self, stored: RunConfig | None) -> None:
+        """Refuse a directory that holds another run (``stored``, its config), else record this one's."""
         self.out.mkdir(parents=True, exist_ok=True)
         path = self.out / "config.json"
-        if path.exists():
+        if stored is not None:
             # beta None stands for the method's own: compare the beta each run trains with.
-            stored, given = (dataclasses.replace(c, beta=c.method_row().beta)
-                             for c in (RunConfig.load(path), self.config))
+            stored, given = (dataclasses.replace(c, beta=c.method_row().beta) for c in (stored, self.config))
             if stored != given:
                 diff = {k: (v, given.settings()[k]) for k, v in stored.settings().items() if v != given.settings()[k]}
                 raise ConfigError(f"{self.out} holds another run (fields differ, stored vs given: {diff}); "
@@ -185,11 +230,35 @@ class Run:
 
     def teacher_data_dir(self) -> Path:
         """Where this run's teacher episodes (data D) are stored: under its own directory
-        (``offline/``) for an environment or teacher of the user's, else in the shared cache
-        (``dataset_dir``)."""
-        if self.custom_env or self.custom_teacher:
+        (``offline/``) for an environment or teacher of the user's and for demonstrations, else in
+        the shared cache (``dataset_dir``)."""
+        if self.custom_env or self.custom_teacher or self.config.demonstrations:
             return self.out / "offline"
         return dataset_dir(self.config)
+
+    def _bc_teacher(self, dataset: str) -> Teacher:
+        """The teacher of ``bc:DATASET``: BC on every episode of the demonstrations DATASET,
+        trained (or resumed, or read back finished) as a run of its own in ``teacher/`` under
+        this run's directory (``bc_teacher_config``), then loaded like any trained run."""
+        env, eval_env = self.given_envs
+        teacher_run = self.out / TEACHER_RUN
+        config = bc_teacher_config(self.config, open_demonstrations(dataset).total_episodes, dataset)
+        Run(config, teacher_run, env=env, eval_env=eval_env, show_progress=self.show_progress,
+            task_name=self.task_name).run()
+        return policy_loader()(teacher_run)
+
+    def _teacher_version(self) -> str:
+        """What identifies the teacher in the teacher data's spec: a registered teacher's version
+        (``run.sources.teacher_version_of``), the weights' hash of a BC teacher from demonstrations,
+        ``custom`` for a teacher of one's own."""
+        c = self.config
+        if self.custom_teacher:
+            return "custom"
+        if c.teacher == NO_TEACHER:
+            return NO_TEACHER
+        if bc_dataset(c.teacher):
+            return f"sha-{self.teacher.digest}"
+        return teacher_version_of(c.run)
 
     def _learner(self) -> Learner:
         return build_learner(self.config, self.env, self.keys)
@@ -246,19 +315,21 @@ class Run:
         return evaluate(env, policy, episodes, seed=self.config.seed, description=label,
                         show_progress=self.show_progress)
 
-    def _teacher_success(self, acting: str = "mode") -> EvalResult:
+    def _teacher_success(self, acting: str = "mode") -> EvalResult | None:
         """The teacher under the same evaluation (same seeds and episodes, its mode arm and
-        the gripper by ``CONTROLLERS[acting]``), cached."""
+        the gripper by ``CONTROLLERS[acting]``), cached; None for a run without a teacher."""
         c = self.config
+        if self.teacher is None:
+            return None
         rule = CONTROLLERS[acting]
-        cache = None if self.custom_env or self.custom_teacher else (
+        cache = None if self.custom_env or self.custom_teacher or bc_dataset(c.teacher) is not None else (
             Path(c.dataset_cache)
             / f"teacher-eval-{c.task}-{c.triplet}-{teacher_key(c.task, c.teacher)}"
               f"{'' if rule == 'argmax' else '-' + rule}-m{c.eval_episodes}-s{c.seed}.json")
         if cache is not None and cache.exists():
             d = json.loads(cache.read_text())
             return EvalResult(d["success"], tuple(d["ci95"]), d["any_step_success"], d["episodes"])
-        env = self.env if self.custom_env else make_env(c.task, c.triplet, obs_mode="state")
+        env = self.env if self.custom_env else source_env(c.run, "state")
         result = evaluate(env, DeterministicController(self.teacher, rule), c.eval_episodes, seed=c.seed,
                           description=f"teacher{'' if rule == 'argmax' else ', ' + rule + ' gripper'}",
                           show_progress=self.show_progress)
@@ -274,7 +345,10 @@ class Run:
             return json.loads((self.out / RESULT).read_text())
         for message in self.config.ignored_settings().values():  # one line each, and the run goes on
             warnings.warn(message, IgnoredSetting, stacklevel=3)
-        c, start = self.config, time.time()
+        c = self.config
+        if self.fitted:
+            print(f"{self.out}: {fitted_line(self.fitted)}", flush=True)
+        start = time.time()
         spec, limit = self._check_before_collecting()
         recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
         teacher_store = EpisodeStore(self.teacher_data_dir(), spec) if c.n_offline else None
@@ -302,10 +376,11 @@ class Run:
         an end never finishes), before any robot time is spent; the teacher data's spec."""
         c = self.config
         obs0, _ = self.env.reset(seed=c.seed)
-        check_teacher(self.teacher, self.env, obs0)
+        if self.teacher is not None:
+            check_teacher(self.teacher, self.env, obs0)
         limit = episode_limit(self.env)
-        version = "custom" if self.custom_teacher else teacher_version(c.task, c.teacher)
-        return dataset_spec(c.task, c.triplet, c.teacher, c.seed, self.env, version), limit
+        spec = dataset_spec(c.run.source(), c.seed, self.env, self._teacher_version())
+        return {**spec, "demonstrations": c.demonstrations} if c.demonstrations else spec, limit
 
     def _built_learner(self) -> tuple[Learner, tuple[LearnerState, _Progress]]:
         """The run's learner and its state and progress at the last checkpoint."""
@@ -324,7 +399,11 @@ class Run:
             meanwhile()
             if store is None:
                 return []
-            collect_into_store(store, self.collect_env, self.teacher, c.n_offline, c.seed, self.show_progress)
+            if c.demonstrations:
+                import_demonstrations(store, c.demonstrations, self.teacher, c.n_offline, self.action_bounds,
+                                      self.show_progress)
+            else:
+                collect_into_store(store, self.collect_env, self.teacher, c.n_offline, c.seed, self.show_progress)
         # The first n_offline slots: a store shared by concurrent runs may hold one more.
         return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
 
@@ -350,7 +429,7 @@ class Run:
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
         state, progress = restored
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
-                        "gradient_steps": progress.gradient_steps})
+                        "gradient_steps": progress.gradient_steps, **({"fitted": self.fitted} if self.fitted else {})})
         # Past every stored episode's index (a serial run's are its slots), so no reset seed is used twice.
         next_index = 1 + max((meta.get("index", slot) for slot, (_, meta) in zip(online_store.indices(), stored)),
                              default=-1)
@@ -498,16 +577,15 @@ class Run:
         return result
 
     def _what_ran(self) -> dict[str, Any]:
-        """The task, triplet and teacher a result records: the config's, or for a user's own
-        environment the name the user gave, else its registered id, else its class, and for a
-        user's own teacher its name (a function's) or class."""
+        """What a result records of what ran: the config's source (``RunSpec.source``: the task
+        and triplet, or the env entry and its keyword arguments; the teacher), and for an env of
+        one's own a ``task`` in words, the name the user gave, else its registered id, else its class."""
         c = self.config
-        task = c.task
-        if self.custom_env:
-            spec = self.env.unwrapped.spec
-            task = self.task_name or (spec.id if spec is not None else type(self.env.unwrapped).__name__)
-        teacher = getattr(self.teacher, "__name__", type(self.teacher).__name__) if self.custom_teacher else c.teacher
-        return {"task": task, "triplet": None if self.custom_env else c.triplet, "teacher": teacher}
+        if not self.custom_env:
+            return c.run.source()
+        spec = self.env.unwrapped.spec
+        task = self.task_name or (spec.id if spec is not None else type(self.env.unwrapped).__name__)
+        return {"task": task, "triplet": None, **c.run.source()}
 
     # -- within the phases -----------------------------------------------------------
     def _train_until(self, s: _Session, target_steps: int) -> None:
@@ -534,7 +612,8 @@ class Run:
     def _batch(self, s: _Session, step: int) -> tuple[dict[str, Any], jax.Array]:
         """Gradient step ``step``'s batch and PRNG key, each a function of the seed and the step."""
         c = self.config
-        batch = s.sampler.sample(np.random.default_rng([c.seed, step]), c.batch_size, c.n_step, c.discount,
+        n_step = c.n_step if self.method.needs_critic else 1  # the n-step returns feed the critic alone
+        batch = s.sampler.sample(np.random.default_rng([c.seed, step]), c.batch_size, n_step, c.discount,
                                  reward_key=self.method.reward_key, step=step)
         batch = {**batch, "obs": self.student_obs(batch["obs"]), "next_obs": self.student_obs(batch["next_obs"])}
         return batch, jax.random.PRNGKey(c.seed * 7919 + step)
@@ -622,6 +701,23 @@ class Run:
         return state, progress
 
 
+def bc_teacher_config(config: RunConfig, episodes: int, dataset: str) -> RunConfig:
+    """The run that makes the teacher of ``teacher='bc:DATASET'``: BC, without a teacher, on all
+    ``episodes`` episodes of the demonstrations ``dataset``, with the student's task,
+    observations, seed, network and its optimiser, batch size, offline updates and the
+    evaluation settings of an offline method."""
+    run = dataclasses.replace(config.run, method="bc", teacher=NO_TEACHER, demonstrations=dataset, budget=episodes,
+                              offline_fraction=1.0)
+    training = TrainingConfig(batch_size=config.batch_size, offline_updates=config.offline_updates,
+                              student_previous_action=config.student_previous_action)
+    learner = LearnerConfig(network=config.learner.network, actor_lr=config.actor_lr,
+                            max_grad_norm=config.max_grad_norm)
+    online = EvaluationConfig()  # the settings of student episodes, which BC has none of
+    evaluation = dataclasses.replace(config.evaluation, eval_every=online.eval_every,
+                                     checkpoint_every=online.checkpoint_every)
+    return RunConfig(run=run, training=training, learner=learner, evaluation=evaluation)
+
+
 def train(config: RunConfig, out: str | Path, env: gym.Env | None = None, teacher: Teacher | None = None,
           eval_env: gym.Env | None = None, show_progress: bool = True, task_name: str | None = None,
           ray_address: str | None = None) -> dict[str, Any]:
@@ -629,8 +725,10 @@ def train(config: RunConfig, out: str | Path, env: gym.Env | None = None, teache
 
     ``env`` and ``teacher`` replace the task's own: any ``gymnasium.Env`` that keeps the
     environment contract (``run/contract.py``), and any callable from batched observations to
-    a ``robotime.distributions.ActionDistribution`` of its action layout. ``task_name`` is what
-    the result records as the task of such an env (default: its registered id, else its class).
+    a ``robotime.distributions.ActionDistribution`` of its action layout; without them the run
+    builds the ones ``config.env`` and ``config.teacher`` name (entries, ``robotime.entries``).
+    The run's files record objects by their entries (``run.sources.recorded``). ``task_name`` is
+    what the result records as the task of such an env (default: its registered id, else its class).
     With ``config.actors``, the actors run on the Ray cluster at ``ray_address``, else on the
     Ray already initialised, else on a local Ray that the run starts and stops.
     """

@@ -1,7 +1,8 @@
 """The critic audit: does a run's critic rank actions the way Monte-Carlo rollouts do?
 
 At states taken from a run's stored episodes (its student episodes, and its teacher
-dataset when it has one), ``audit_run`` draws K candidate actions from the prior the
+dataset when it has one, unless it is demonstrations, which hold no reset seed to replay
+them from), ``audit_run`` draws K candidate actions from the prior the
 method's improvement step scores (its mixture of behaviour or target policy and teacher;
 for a method whose prior is the stored action, BC or CRR, from the current policy,
 against which CRR's advantage is taken), and rolls each out M times in the simulator:
@@ -36,6 +37,7 @@ from robotime.agents.methods import sample_prior
 from robotime.agents.networks import expected_q, sample_actions
 from robotime.data.episodes import EpisodeStore
 from robotime.progress import progress_bar
+from robotime.run.contract import episode_limit
 from robotime.spaces import batch_obs
 
 
@@ -62,18 +64,21 @@ def restore(env: Any, seed: int, actions: np.ndarray, stored_obs: dict[str, np.n
 
 
 def _stores(run: Any) -> list[EpisodeStore]:
+    """The stores whose episodes the audit takes states from: the student's and the teacher's,
+    not demonstrations, which hold no reset seed to replay them from."""
     stores = [EpisodeStore(run.out / "online")] if (run.out / "online").exists() else []
-    if run.config.n_offline and run.teacher_data_dir().exists():
+    if run.config.n_offline and not run.config.demonstrations and run.teacher_data_dir().exists():
         stores.append(EpisodeStore(run.teacher_data_dir()))
     return [s for s in stores if len(s)]
 
 
 def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollouts: int = 4, seed: int = 0,
-              show_progress: bool = True) -> dict[str, Any]:
-    """Audit a trained run's critic (see the module docstring); the per-state records and a summary."""
+              show_progress: bool = True, env: Any = None, teacher: Any = None) -> dict[str, Any]:
+    """Audit a trained run's critic (see the module docstring); the per-state records and a summary.
+    ``env`` and ``teacher`` replace the run's own, as ``run.trained.load_trained`` takes them."""
     from robotime.run.trained import load_trained
 
-    run, learner, state = load_trained(run_dir)
+    run, learner, state = load_trained(run_dir, teacher=teacher, env=env)
     if not learner.method.needs_critic:
         raise ValueError(f"{run_dir} is a {learner.method.name} run, which has no critic to audit")
     stores = _stores(run)
@@ -127,7 +132,8 @@ def _rollout_return(run: Any, learner: Any, state: Any, seed: int, history: np.n
     env = run.env
     restore(env, seed, history, stored_obs)
     action, ret, discount = first, 0.0, 1.0
-    for step in range(env.unwrapped.episode_steps + 1):
+    limit = episode_limit(env)
+    for step in range(limit + 1):
         obs, reward, terminated, truncated, _ = env.step(action)
         ret += discount * float(reward)
         discount *= gamma
@@ -138,7 +144,7 @@ def _rollout_return(run: Any, learner: Any, state: Any, seed: int, history: np.n
             action = np.asarray(learner.mode_action(state.actor_params, student_obs)[0])
         else:
             action = np.asarray(learner.act(state.actor_params, student_obs, jax.random.fold_in(key, step))[0][0])
-    raise RuntimeError(f"an episode of {env} did not end within its {env.unwrapped.episode_steps} steps")
+    raise RuntimeError(f"an episode of {env} did not end within its {limit} steps")
 
 
 def summarise(records: list[dict]) -> dict[str, Any]:
