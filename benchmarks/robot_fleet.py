@@ -134,7 +134,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--budget", type=int, default=96,
                         help="episodes (96: 48 teacher and 48 student episodes, in whole rounds of 1, 2 or 4 robots)")
-    parser.add_argument("--control-hz", type=float, default=10.0, help="the robots' control rate (ministack's 10 Hz)")
+    parser.add_argument("--control-hz", type=float, default=5.0,
+                        help="the robots' control rate (5: 20 s an episode, against ministack's simulated 10 Hz; a "
+                             "slow robot, beside the paper's 86 s, so that the fleet's start-up, paid once, is small "
+                             "beside the robot time it divides)")
     parser.add_argument("--robots", type=int, nargs="+", default=[1, 2, 4], help="numbers of robots, run in this order")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--serial-seeds", type=int, nargs="+", default=[0, 1, 2])

@@ -485,12 +485,17 @@ class Run:
             critic = jax.device_get(s.state.critic_params) if c.teacher_proposals else None
             return ray.put(PublishedPolicy(steps, host, self.normalizer, critic)), steps
 
-        policy, policy_steps = publish()
-        while len(s.online_eps) < c.n_online:
+        def dispatch() -> None:
             while (pool.idle and len(s.online_eps) + pool.in_flight < c.n_online
                    and self._owed(s) - s.progress.gradient_steps <= c.max_update_lag):
                 pool.start(Order(s.next_index, policy, policy_steps))
                 s.next_index += 1
+
+        policy, policy_steps = publish()
+        dispatch()
+        self._compile_updates(s)  # while the robots act their first episodes, not once the first is back
+        while len(s.online_eps) < c.n_online:
+            dispatch()
             behind = self._owed(s) > s.progress.gradient_steps
             if behind:
                 stretch = max(DISPATCH_STEPS, c.fused_updates)
@@ -506,6 +511,19 @@ class Run:
                 self._keep_student_episode(s, arrival.episode, slot, order.policy_steps, order.index)
                 self._after_student_episode(s)
         self._train_until(s, self._owed(s))
+
+    def _compile_updates(self, s: _Session) -> None:
+        """Compile the gradient step (and the fused one, with ``fused_updates``) on a batch of the
+        data held, its result discarded: a jitted function compiles at its first call, which would
+        otherwise come with the first episode back, every robot waiting for it."""
+        if not (s.sampler.offline.num_steps or s.sampler.online.num_steps):
+            return
+        batch, key = self._batch(s, s.progress.gradient_steps)
+        jax.block_until_ready(s.learner.update(s.state, batch, key))
+        k = self.config.fused_updates
+        if k > 1:
+            stacked = jax.tree.map(lambda x: np.stack([x] * k), batch)
+            jax.block_until_ready(s.learner.update_many(s.state, stacked, jnp.stack([key] * k)))
 
     def _owed(self, s: _Session) -> int:
         """The gradient steps due for the student steps stored so far (``run.budget.updates_due``)."""
