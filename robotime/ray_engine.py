@@ -96,8 +96,8 @@ class _LocalRay:
         env = {**os.environ, SINGLE_NODE_ENV: "0"}
         # Ray nices its workers by default; robotime's work runs at the user's priority
         env.setdefault("RAY_worker_niceness", "0")
-        self._process = subprocess.Popen([sys.executable, "-m", "robotime.ray_engine", str(cpus), json.dumps(resources)], env=env,
-                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self._process = subprocess.Popen([sys.executable, "-m", "robotime.ray_engine", str(cpus), json.dumps(resources)],
+                                         env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
             line = self._process.stdout.readline()
         except BaseException:  # Ctrl-C while it starts
