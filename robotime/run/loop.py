@@ -29,7 +29,8 @@ None for the environment's reward (``n_step``) are fitted to it (robotime/run/en
 
 With ``control_hz`` the run collects (teacher and student episodes) through ``run.pace.Paced``,
 each step taking the period a robot would; evaluation is not the budget's robot time and runs
-unpaced.
+unpaced. With ``actors``, a fleet of Ray actors acts the budget's episodes, teacher and student,
+with the serial loop's seeds, while the learner trains (``run.fleet``, ``run.parallel``).
 
 A run killed at any point resumes from ``out``: the student episodes on disk are the
 episodes used (none counted twice, none lost), the learner restarts from its last
@@ -50,7 +51,7 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import jax
@@ -69,7 +70,6 @@ from robotime.data.replay import MixedSampler, Replay
 from robotime.distributions import ActionDistribution
 from robotime.gripper import DeterministicController
 from robotime.progress import progress_bar
-from robotime.ray_engine import ray_session
 from robotime.run.actors import rollout
 from robotime.run.budget import updates_due
 from robotime.run.collect import OBS_MODE_OF_DATA, collect_into_store, dataset_spec, import_demonstrations
@@ -78,9 +78,10 @@ from robotime.run.contract import (ACTION_BOUNDS, action_bounds, check_env, crit
 from robotime.run.datasets import dataset_dir
 from robotime.run.env_defaults import fit_defaults, fitted_line
 from robotime.run.evaluate import EVAL_SEED_OFFSET, EvalResult, evaluate
+from robotime.run.fleet import Fleet, collect_on_fleet
 from robotime.run.names import check_names
 from robotime.run.pace import Paced
-from robotime.run.parallel import ActorPool, PublishedPolicy
+from robotime.run.parallel import ActorPool, Order, PublishedPolicy
 from robotime.run.recorder import Recorder
 from robotime.run.results import CONTROLLERS, controller_fields, deployed_controller
 from robotime.run.seeds import online_key, online_seed
@@ -94,6 +95,9 @@ PROGRESS, RESULT = "progress.json", "result.json"
 TEACHER_RUN = "teacher"  # the run of a teacher trained from demonstrations (teacher 'bc:DATASET')
 CLIPPED_WARNING = 0.01  # share of TD-target mass outside the critic's support that earns a warning
 OVERRUN_WARNING = 0.1  # share of paced steps slower than their period that earns a warning
+# With actors, the learner looks for robots back after every stretch of this many gradient steps
+# (or of fused_updates, if more), so that a robot waits no longer than that for its next episode.
+DISPATCH_STEPS = 10
 
 
 def non_finite(metrics: dict[str, Any], state: LearnerState) -> list[str]:
@@ -341,16 +345,27 @@ class Run:
             return json.loads((self.out / RESULT).read_text())
         for message in self.config.ignored_settings().values():  # one line each, and the run goes on
             warnings.warn(message, IgnoredSetting, stacklevel=3)
+        c = self.config
         if self.fitted:
             print(f"{self.out}: {fitted_line(self.fitted)}", flush=True)
         start = time.time()
         spec, limit = self._check_before_collecting()
-        s = self._open(spec, limit, self._teacher_episodes(spec), start)
-        with progress_bar(self.show_progress) as bar:
-            s.bar, s.task = bar, bar.add_task(self._describe(s), **self._progress_count(s))
-            self._offline_phase(s)
-            self._online_phase(s)
-            self._checkpoint(s)
+        recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
+        teacher_store = EpisodeStore(self.teacher_data_dir(), spec) if c.n_offline else None
+        online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
+        with Fleet(c, self.ray_address, recorder.event) as fleet:
+            lacking = len(online_store) < c.n_online or (teacher_store is not None and len(teacher_store) < c.n_offline)
+            if c.actors and lacking:
+                fleet.pool()  # the robots start at once, and get their first teacher episodes as they are ready
+            built: list[tuple[Learner, tuple[LearnerState, _Progress]]] = []  # the learner at its last checkpoint
+            offline_eps = self._teacher_episodes(teacher_store, fleet, lambda: built.append(self._built_learner()))
+            (learner, restored), = built
+            s = self._open(limit, offline_eps, online_store, recorder, learner, restored)
+            with progress_bar(self.show_progress) as bar:
+                s.bar, s.task = bar, bar.add_task(self._describe(s), **self._progress_count(s))
+                self._offline_phase(s)
+                self._online_phase(s, fleet)
+                self._checkpoint(s)
         s.recorder.event({"kind": "trained", "gradient_steps": s.progress.gradient_steps, "episodes_used": s.used})
         self._warn_if_pace_overran()
         return self._final_evaluation(s)
@@ -367,27 +382,37 @@ class Run:
         spec = dataset_spec(c.run.source(), c.seed, self.env, self._teacher_version())
         return {**spec, "demonstrations": c.demonstrations} if c.demonstrations else spec, limit
 
-    def _teacher_episodes(self, spec: dict[str, Any]) -> list[dict]:
-        """The run's n_offline teacher episodes (data D): collected into the shared store as
-        needed, or the first demonstrations imported into the run's own, relabelled by its teacher."""
+    def _built_learner(self) -> tuple[Learner, tuple[LearnerState, _Progress]]:
+        """The run's learner and its state and progress at the last checkpoint."""
+        learner = self._learner()
+        return learner, self._restore(learner)
+
+    def _teacher_episodes(self, store: EpisodeStore | None, fleet: Fleet,
+                          meanwhile: Callable[[], None]) -> list[dict]:
+        """The run's n_offline teacher episodes (data D), collected into their ``store`` (None: the
+        run has none) as needed, by the fleet's actors where the run has actors; ``meanwhile`` is
+        called once, while the fleet acts its first teacher episodes, else before collecting."""
         c = self.config
-        if not c.n_offline:
-            return []
-        store = EpisodeStore(self.teacher_data_dir(), spec)
-        if c.demonstrations:
-            store = import_demonstrations(store, c.demonstrations, self.teacher, c.n_offline, self.action_bounds,
-                                          self.show_progress)
+        if store is not None and c.actors and len(store) < c.n_offline:
+            collect_on_fleet(store, fleet.pool(), c.n_offline, c.seed, self.show_progress, meanwhile)
         else:
-            store = collect_into_store(store, self.collect_env, self.teacher, c.n_offline, c.seed, self.show_progress)
+            meanwhile()
+            if store is None:
+                return []
+            if c.demonstrations:
+                import_demonstrations(store, c.demonstrations, self.teacher, c.n_offline, self.action_bounds,
+                                      self.show_progress)
+            else:
+                collect_into_store(store, self.collect_env, self.teacher, c.n_offline, c.seed, self.show_progress)
         # The first n_offline slots: a store shared by concurrent runs may hold one more.
         return [store.load(slot)[0] for slot in store.indices()[: c.n_offline]]
 
-    def _open(self, spec: dict[str, Any], limit: int, offline_eps: list[dict], start: float) -> _Session:
-        """The student episodes on disk, both replays, the normaliser, the learner at its last
-        checkpoint and the metrics files."""
+    def _open(self, limit: int, offline_eps: list[dict], online_store: EpisodeStore, recorder: Recorder,
+              learner: Learner, restored: tuple[LearnerState, _Progress]) -> _Session:
+        """The student episodes on disk (in ``online_store``), both replays and the normaliser, for
+        the ``learner`` at its last checkpoint (``restored``); the run's start in its metrics."""
         c = self.config
         offline = Replay.from_episodes(offline_eps, offline=True) if offline_eps else Replay(2, offline=True)
-        online_store = EpisodeStore(self.out / "online", {**spec, "policy": "student"})
         online_store.discard_partial()
         stored = online_store.load_all()
         online_eps = [ep for ep, _ in stored]
@@ -402,9 +427,7 @@ class Run:
         # the objects hardly move: statistics follow all student episodes instead of freezing there.
         running_stats = not offline_eps
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
-        learner = self._learner()
-        state, progress = self._restore(learner)
-        recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
+        state, progress = restored
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
                         "gradient_steps": progress.gradient_steps, **({"fitted": self.fitted} if self.fitted else {})})
         # Past every stored episode's index (a serial run's are its slots), so no reset seed is used twice.
@@ -427,15 +450,15 @@ class Run:
             if s.progress.gradient_steps < end:
                 self._evaluate_during(s)
 
-    def _online_phase(self, s: _Session) -> None:
+    def _online_phase(self, s: _Session, fleet: Fleet) -> None:
         """Student episodes until the budget is spent, each saved as it completes and followed
         by the gradient steps it is owed; after a resume, first the steps owed for the
-        episodes on disk. With ``actors``, the episodes come from Ray actors meanwhile."""
+        episodes on disk. With ``actors``, the episodes come from the fleet meanwhile."""
         c = self.config
         s.progress.online_env_steps = sum(len(e["actions"]) for e in s.online_eps)
         self._train_until(s, self._owed(s))
         if c.actors and len(s.online_eps) < c.n_online:
-            return self._online_phase_with_actors(s)
+            return self._online_phase_with_actors(s, fleet.pool())
         while len(s.online_eps) < c.n_online:
             slot = s.online_store.begin_episode({"policy": "student"})
             actor = self._student_actor(s.learner, s.state, jax.random.PRNGKey(online_key(c.seed, slot)))
@@ -444,9 +467,14 @@ class Run:
             self._train_until(s, self._owed(s))
             self._after_student_episode(s)
 
-    def _online_phase_with_actors(self, s: _Session) -> None:
-        """The online phase with episodes from ``actors`` Ray actors while the learner trains
-        (run/parallel.py): episode i starts from the serial loop's reset seed of slot i."""
+    def _online_phase_with_actors(self, s: _Session, pool: ActorPool) -> None:
+        """The online phase with episodes from the fleet's actors while the learner trains
+        (run/parallel.py): episode i starts from the serial loop's reset seed of slot i. The
+        learner never trains ahead of the episodes it holds (it waits for the next), and no
+        episode starts while it owes more than ``max_update_lag`` gradient steps (the actors
+        wait), so a finished run has taken the serial loop's gradient steps. It trains in short
+        stretches (``DISPATCH_STEPS``), giving each robot back its next episode in between, and
+        publishes its policy every ``publish_every`` steps and whenever it has caught up."""
         import ray  # only a run with actors pays for importing it
 
         c = self.config
@@ -457,31 +485,45 @@ class Run:
             critic = jax.device_get(s.state.critic_params) if c.teacher_proposals else None
             return ray.put(PublishedPolicy(steps, host, self.normalizer, critic)), steps
 
-        with ray_session(self.ray_address, c.actors):
-            pool = ActorPool(c, c.actors)
-            try:
-                policy = publish()
-                while len(s.online_eps) < c.n_online:
-                    while (pool.idle and len(s.online_eps) + pool.in_flight < c.n_online
-                           and self._owed(s) - s.progress.gradient_steps <= c.max_update_lag):
-                        i = s.next_index
-                        pool.start(*policy, i, online_seed(c.seed, i), online_key(c.seed, i))
-                        s.next_index += 1
-                    behind = self._owed(s) > s.progress.gradient_steps
-                    if behind:
-                        self._train_until(s, min(self._owed(s), s.progress.gradient_steps + c.publish_every))
-                        policy = publish()
-                    for arrival in pool.arrivals(wait=not behind):
-                        if arrival.episode is None:  # lost with its actor; its index is not started again
-                            s.recorder.event({"kind": "actor_hung" if arrival.hung else "actor_died",
-                                              "index": arrival.index, "gradient_steps": s.progress.gradient_steps})
-                            continue
-                        slot = s.online_store.begin_episode({"policy": "student"})
-                        self._keep_student_episode(s, arrival.episode, slot, arrival.policy_steps, arrival.index)
-                        self._after_student_episode(s)
-            finally:
-                pool.close()
+        def dispatch() -> None:
+            while (pool.idle and len(s.online_eps) + pool.in_flight < c.n_online
+                   and self._owed(s) - s.progress.gradient_steps <= c.max_update_lag):
+                pool.start(Order(s.next_index, policy, policy_steps))
+                s.next_index += 1
+
+        policy, policy_steps = publish()
+        dispatch()
+        self._compile_updates(s)  # while the robots act their first episodes, not once the first is back
+        while len(s.online_eps) < c.n_online:
+            dispatch()
+            behind = self._owed(s) > s.progress.gradient_steps
+            if behind:
+                stretch = max(DISPATCH_STEPS, c.fused_updates)
+                self._train_until(s, min(self._owed(s), s.progress.gradient_steps + stretch))
+                steps = s.progress.gradient_steps
+                if steps - policy_steps >= c.publish_every or steps == self._owed(s):
+                    policy, policy_steps = publish()
+            for arrival in pool.arrivals(wait=not behind):
+                if arrival.episode is None:  # lost with its actor (recorded); its index is not started again
+                    continue
+                slot = s.online_store.begin_episode({"policy": "student"})
+                order = arrival.order
+                self._keep_student_episode(s, arrival.episode, slot, order.policy_steps, order.index)
+                self._after_student_episode(s)
         self._train_until(s, self._owed(s))
+
+    def _compile_updates(self, s: _Session) -> None:
+        """Compile the gradient step (and the fused one, with ``fused_updates``) on a batch of the
+        data held, its result discarded: a jitted function compiles at its first call, which would
+        otherwise come with the first episode back, every robot waiting for it."""
+        if not (s.sampler.offline.num_steps or s.sampler.online.num_steps):
+            return
+        batch, key = self._batch(s, s.progress.gradient_steps)
+        jax.block_until_ready(s.learner.update(s.state, batch, key))
+        k = self.config.fused_updates
+        if k > 1:
+            stacked = jax.tree.map(lambda x: np.stack([x] * k), batch)
+            jax.block_until_ready(s.learner.update_many(s.state, stacked, jnp.stack([key] * k)))
 
     def _owed(self, s: _Session) -> int:
         """The gradient steps due for the student steps stored so far (``run.budget.updates_due``)."""
@@ -495,7 +537,7 @@ class Run:
                                    "success": episode_success(ep), "gradient_steps": policy_steps}, slot=slot)
         s.online_eps.append(ep)
         s.online.add_episode(ep)
-        s.recorder.episode(s.progress.gradient_steps, s.used, ep)
+        s.recorder.episode(s.progress.gradient_steps, s.used, ep, policy_steps)
         if s.running_stats:
             self._fit_normalizer(s.online_eps, refit=True)
         s.progress.online_env_steps += len(ep["actions"])
