@@ -19,8 +19,7 @@ the largest fleet's over seeds too (untimed, after the rest).
 Results: ``<out>/summary.json`` (those four, keyed by N as a string, with the serial successes,
 the ratios, each run's largest policy lag, its command and the machine's load before and after
 it), ``<out>/wall_vs_robots.png``, and the runs (``robots<N>/``, with ``learner_s.json`` and
-``load.json``,
-``robots<N>-s<seed>/`` and ``serial-s<seed>/``). A point whose run finished is read again, not
+``load.json``, ``robots<N>-s<seed>/`` and ``serial-s<seed>/``). A point whose run finished is read again, not
 rerun, and so is its learner's timing; one left unfinished must be deleted for a timing.
 
     python benchmarks/robot_fleet.py --serial-only   # the untimed serial runs first
@@ -39,7 +38,7 @@ import sys
 from pathlib import Path
 
 from robotime.config import RunConfig
-from run_timing import learner_seconds, trained_seconds  # benchmarks/run_timing.py
+from run_timing import learner_seconds, run_events, trained_seconds  # benchmarks/run_timing.py
 
 # The budget study's R-CRR (benchmarks/results/generalist_budget), without evaluations during the run.
 SETTING = dict(task="ministack", triplet="1", teacher="generalist", method="r-crr", offline_fraction=0.5,
@@ -90,19 +89,15 @@ def learner_time(run: Path, updates: int) -> float:
     return json.loads(path.read_text())["seconds_per_step"] * steps
 
 
-def events(run: Path) -> list[dict]:
-    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-
-
 def largest_policy_lag(run: Path) -> int:
     """The most gradient steps a stored student episode's policy was behind the learner."""
-    return max(e["policy_lag"] for e in events(run) if e["kind"] == "episode")
+    return max(e["policy_lag"] for e in run_events(run) if e["kind"] == "episode")
 
 
 def halves(run: Path) -> dict[str, float]:
     """A run's training in two: from its start until the teacher data is whole and the learner
     ready (the robots' start-up included), and from there to its last gradient step."""
-    (start,) = [e["wall_seconds"] for e in events(run) if e["kind"] == "start"]
+    (start,) = [e["wall_seconds"] for e in run_events(run) if e["kind"] == "start"]
     return {"teacher_s": start, "student_s": trained_seconds(run) - start}
 
 

@@ -18,9 +18,14 @@ from robotime.run.student import student_view
 from robotime.run.trained import load_trained
 
 
+def run_events(run: Path) -> list[dict]:
+    """The events of the run's ``metrics.jsonl``, in order."""
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
 def trained_seconds(run: Path) -> float:
     """The run's wall time up to the end of training, from its ``metrics.jsonl``."""
-    events = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    events = run_events(run)
     ends = [e["wall_seconds"] for e in events if e["kind"] == "trained"]
     if len(ends) != 1 or sum(e["kind"] == "start" for e in events) != 1:
         raise SystemExit(f"{run} was resumed or is unfinished: delete it and run again for a timing")
