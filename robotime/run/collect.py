@@ -86,8 +86,7 @@ def import_demonstrations(store: EpisodeStore, source: str, teacher: Teacher | N
         raise StoreError(f"the demonstrations {source!r} hold {dataset.total_episodes} episodes, and the run's teacher "
                          f"data takes {episodes}: lower the budget or the offline fraction")
     store.discard_partial()
-    meta = {**{k: store.spec[k] for k in SOURCE_KEYS if k in store.spec}, "policy": "demonstrations",
-            "demonstrations": source}
+    meta = {**teacher_meta(store), "policy": "demonstrations", "demonstrations": source}
     with progress_bar(show_progress and len(store) < episodes) as bar:
         job = bar.add_task(f"demonstrations -> {store.directory}", total=episodes, completed=min(len(store), episodes))
         while len(store) < episodes:
