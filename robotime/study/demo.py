@@ -1,5 +1,5 @@
-"""The main job: on ministack triplet 1, where the learned generalist teacher is weakest,
-run BC and CRR on teacher episodes only and R-CRR on half teacher / half student
+"""The main job: on ministack triplet 1, where the learned generalist teacher's argmax is
+weakest, run BC and CRR on teacher episodes only and R-CRR on half teacher / half student
 episodes, all at the same budget; print a table (the teacher measured by the same
 evaluation) and save a plot of success against episodes."""
 
