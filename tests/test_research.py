@@ -179,6 +179,26 @@ def test_stack_loss_sorts_a_teachers_and_a_runs_episodes(diagnostics, variant_ru
         assert row["episodes"] == 1 and ends + round(row["success"]) == 1
 
 
+def test_success_filter_trains_on_the_successful_teacher_episodes_alone(diagnostics, tmp_path):
+    from robotime.config import RunConfig
+    from robotime.data.episodes import EpisodeStore, episode_success
+    from robotime.run.collect import collect_teacher_episodes
+    from robotime.run.datasets import dataset_name
+
+    module = diagnostics("success_filter")
+    source = RunConfig(task="ministack", triplet="1", teacher="generalist", seed=0)
+    stored = collect_teacher_episodes(source.run, 3, tmp_path / "source" / dataset_name(source), show_progress=False)
+    successes = sum(episode_success(stored.load(slot)[0]) for slot in stored.indices())
+    assert 0 < successes < 3  # the three episodes of seed 0: a filter that kept all or none would pass unseen
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(module, "SETTINGS", TINY)
+        run_main(module, ["--source-cache", tmp_path / "source", "--triplet", 1, "--episodes", 3,
+                          "--eval-episodes", 1, "--out", tmp_path / "run"])
+    kept = EpisodeStore(tmp_path / "run-datasets" / dataset_name(source))
+    assert len(kept) == successes and all(episode_success(kept.load(slot)[0]) for slot in kept.indices())
+    assert json.loads((tmp_path / "run" / "result.json").read_text())["budget"] == successes
+
+
 def test_every_diagnostic_has_a_smoke_test():
     tested = {name.split('"')[0] for name in Path(__file__).read_text().split('diagnostics("')[1:]}
     assert {p.stem for p in DIAGNOSTICS.glob("*.py")} <= tested
