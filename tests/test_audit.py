@@ -9,6 +9,7 @@ import pytest
 from robotime.cli import main
 from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
+from robotime.run.collect import collect_teacher_episodes
 from robotime.run.datasets import dataset_dir
 from robotime.study import audit
 from robotime.study.audit import StateNotRestored, restore
@@ -100,6 +101,24 @@ def test_a_rollout_that_does_not_start_from_the_stored_state_stops_the_audit(rcr
     seed = repeated.pop()
     assert seeds.count(seed) == 2 and f"from seed {seed}" in err
     assert not (tmp_path / "audit.json").exists()
+
+
+def test_the_audit_takes_teacher_states_only_from_the_episodes_the_run_trained_on(tmp_path, monkeypatch):
+    """A dataset cache that a larger budget grew holds teacher episodes the run never saw."""
+    config = RunConfig(method="r-crr", budget=2, offline_fraction=0.5, dataset_cache=str(tmp_path / "datasets"))
+    grown = collect_teacher_episodes(config.run, 4, dataset_dir(config), show_progress=False)
+    trained_on = {int(grown.load(slot)[1]["seed"]) for slot in grown.indices()[: config.n_offline]}
+    run = tiny_run(tmp_path / "r-crr", method="r-crr", budget=2, offline_fraction=0.5, updates_per_step=0.02)
+    student = {int(meta["seed"]) for _, meta in EpisodeStore(run / "online").episodes()}
+    seeds = []
+
+    def recording_restore(env, seed, actions, stored_obs=None):
+        seeds.append(int(seed))
+        return restore(env, seed, actions, stored_obs)
+
+    monkeypatch.setattr(audit, "restore", recording_restore)
+    audit.audit_run(run, states=12, candidates=2, rollouts=1, show_progress=False)
+    assert set(seeds) <= trained_on | student and set(seeds) & trained_on  # teacher states, the trained-on ones
 
 
 def test_a_run_without_a_critic_is_refused(tmp_path, capsys):

@@ -1,8 +1,8 @@
 """The critic audit: does a run's critic rank actions the way Monte-Carlo rollouts do?
 
-At states taken from a run's stored episodes (its student episodes, and its teacher
-dataset when it has one, unless it is demonstrations, which hold no reset seed to replay
-them from), ``audit_run`` draws K candidate actions from the prior the
+At states taken from a run's stored episodes (its student episodes, and the teacher
+episodes it trained on when it has them, unless they are demonstrations, which hold no reset
+seed to replay them from), ``audit_run`` draws K candidate actions from the prior the
 method's improvement step scores (its mixture of behaviour or target policy and teacher;
 for a method whose prior is the stored action, BC or CRR, from the current policy,
 against which CRR's advantage is taken), and rolls each out M times in the simulator:
@@ -63,13 +63,19 @@ def restore(env: Any, seed: int, actions: np.ndarray, stored_obs: dict[str, np.n
     return obs
 
 
-def _stores(run: Any) -> list[EpisodeStore]:
-    """The stores whose episodes the audit takes states from: the student's and the teacher's,
-    not demonstrations, which hold no reset seed to replay them from."""
-    stores = [EpisodeStore(run.out / "online")] if (run.out / "online").exists() else []
+def _episodes(run: Any) -> list[tuple[EpisodeStore, int]]:
+    """The stored episodes the audit takes states from, as (store, slot): the run's student
+    episodes and the teacher episodes it trained on, the first ``n_offline`` of its dataset (a
+    shared cache that a larger budget grew holds more); not demonstrations, which hold no reset
+    seed to replay them from."""
+    episodes = []
+    if (run.out / "online").exists():
+        online = EpisodeStore(run.out / "online")
+        episodes += [(online, slot) for slot in online.indices()]
     if run.config.n_offline and not run.config.demonstrations and run.teacher_data_dir().exists():
-        stores.append(EpisodeStore(run.teacher_data_dir()))
-    return [s for s in stores if len(s)]
+        teacher = EpisodeStore(run.teacher_data_dir())
+        episodes += [(teacher, slot) for slot in teacher.indices()[: run.config.n_offline]]
+    return episodes
 
 
 def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollouts: int = 4, seed: int = 0,
@@ -81,11 +87,10 @@ def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollou
     run, learner, state = load_trained(run_dir, teacher=teacher, env=env)
     if not learner.method.needs_critic:
         raise ValueError(f"{run_dir} is a {learner.method.name} run, which has no critic to audit")
-    stores = _stores(run)
-    if not stores:
+    episodes = _episodes(run)
+    if not episodes:
         raise ValueError(f"{run_dir} holds no stored episodes to take states from")
     rng = np.random.default_rng(seed)
-    episodes = [(store, slot) for store in stores for slot in store.indices()]
     gamma, mode = run.config.discount, run.config.td_next_action == "mode"
     key = jax.random.PRNGKey(seed)
     records = []
