@@ -121,6 +121,13 @@ def test_the_audit_takes_teacher_states_only_from_the_episodes_the_run_trained_o
     assert set(seeds) <= trained_on | student and set(seeds) & trained_on  # teacher states, the trained-on ones
 
 
+def test_the_audit_scores_an_ensembles_candidates_by_the_members_mean(tmp_path):
+    run = tiny_run(tmp_path / "r-crr-e2", method="r-crr", budget=2, offline_fraction=0.5, updates_per_step=0.02,
+                   ensemble=2, critic_layer_norm=True)
+    result = audit.audit_run(run, states=2, candidates=3, rollouts=1, show_progress=False)
+    assert [len(record["q"]) for record in result["per_state"]] == [3, 3]
+
+
 def test_a_run_without_a_critic_is_refused(tmp_path, capsys):
     out = tiny_run(tmp_path / "bc", method="bc", budget=1, offline_fraction=1.0, offline_updates=2)
     assert main(["audit", str(out), "--quiet"]) == 2

@@ -31,7 +31,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robotime.agents.networks import expected_q
 from robotime.distributions import ActionDistribution, gripper_probs, mode
 from robotime.run.actors import rollout
 from robotime.run.evaluate import episode_outcome, eval_seed
@@ -58,7 +57,7 @@ def measure(run_dir: Path, episodes: int, etas: list[float]) -> dict:
         arm = jnp.clip(p["mean"], -1.0, 1.0)
         actions = jnp.stack([jnp.concatenate([arm, jnp.full(arm.shape[:-1] + (1,), g, arm.dtype)], -1)
                              for g in (0.0, 1.0)], 1)
-        return p, expected_q(learner.critic.apply(state.critic_params, obs, actions), learner.atoms)
+        return p, learner.q_values(state.critic_params, obs, actions)
 
     def view(obs: dict) -> dict:
         """What the student's networks see of batched ``obs``."""

@@ -129,16 +129,16 @@ def teacher_episode(env, teacher: scripted.ScriptedTeacher, reset_seed: int, nea
 def critic_credit(run_dir: Path, teacher: scripted.ScriptedTeacher, episodes: int, near_blue: float) -> dict:
     """Q(s, a + delta) - Q(s, a) of the run's critic at the carrying-near-blue states of
     teacher episodes, and at the last step before each release."""
-    import jax
     import jax.numpy as jnp
 
-    from robotime.agents.networks import expected_q
     from robotime.run.student import student_view
     from robotime.run.trained import load_trained
 
     run, learner, state = load_trained(run_dir)
-    q_of = jax.jit(lambda obs, actions: expected_q(learner.critic.apply(state.critic_params, obs, actions),
-                                                   learner.atoms))
+
+    def q_of(obs: dict, actions: jnp.ndarray) -> jnp.ndarray:
+        """The critic's expected Q of ``actions`` (the members' mean with an ensemble)."""
+        return learner.q_values(state.critic_params, obs, actions)
 
     def view(obs: dict) -> dict:
         """What the student's networks see of batched ``obs``."""

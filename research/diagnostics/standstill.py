@@ -54,6 +54,7 @@ import argparse
 import dataclasses
 import json
 import os
+from functools import partial
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -61,7 +62,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import jax
 import numpy as np
 
-from robotime.agents.networks import expected_q
 from robotime.config import RunConfig
 from robotime.data.episodes import EpisodeStore
 from robotime.distributions import ARM_DIMS, ActionDistribution, gripper_probs, mode
@@ -168,8 +168,7 @@ def diagnose(run_dir: Path, teacher: Teacher | None = None, episodes: int = 100,
                          "state layout")
     run, learner, state = load_trained(run_dir, teacher or trained_teacher(run_dir))
     apply = jax.jit(learner.actor.apply)
-    q_of = jax.jit(lambda obs, actions: expected_q(learner.critic.apply(state.critic_params, obs, actions),
-                                                   learner.atoms)) if learner.method.needs_critic else None
+    q_of = partial(learner.q_values, state.critic_params) if learner.method.needs_critic else None
     env, teacher = run.eval_env, run.teacher
 
     def view(obs: dict) -> dict[str, np.ndarray]:

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from robotime.agents.methods import sample_prior
-from robotime.agents.networks import expected_q, sample_actions
+from robotime.agents.networks import sample_actions
 from robotime.data.episodes import EpisodeStore
 from robotime.progress import progress_bar
 from robotime.run.contract import episode_limit
@@ -113,7 +113,7 @@ def audit_run(run_dir: str | Path, states: int = 40, candidates: int = 8, rollou
                 target = (learner.actor.apply(state.target_actor_params, student_obs)
                           if learner.method.needs_target_actor else None)
                 actions = sample_prior(learner.method, step, current, prior_key, candidates, target=target)
-            q = np.asarray(expected_q(learner.critic.apply(state.critic_params, student_obs, actions), learner.atoms))[0]
+            q = np.asarray(learner.q_values(state.critic_params, student_obs, actions))[0]
             actions = np.asarray(actions)[0]
             mc = np.array([[_rollout_return(run, learner, state, int(meta["seed"]), ep["actions"][:t], obs_t, a,
                                             gamma, mode, jax.random.fold_in(roll_key, k * rollouts + m))
