@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from robotime.config import RunConfig
+from robotime.study.report import mean_and_spread
 from run_timing import learner_seconds, run_events, trained_seconds  # benchmarks/run_timing.py
 
 # The budget study's R-CRR (benchmarks/results/generalist_budget), without evaluations during the run.
@@ -181,6 +182,7 @@ def main() -> None:
         over_seeds[str(seed)] = fleet(base, most, seed, args.control_hz, args.out, run)[0]["final_success"]
     spread = [min(serial.values()), max(serial.values())]
     paired = [over_seeds[s] - serial[s] for s in over_seeds if s in serial]
+    paired_mean, paired_sd = mean_and_spread(paired)
     fleet_mean = float(np.mean(list(over_seeds.values())))
     summary = {
         "wall_s": wall_s, "robot_s": robot_s, "learner_s": learner_s,
@@ -193,8 +195,8 @@ def main() -> None:
         f"mean_{most}_robots_within_serial_spread": spread[0] <= fleet_mean <= spread[1],
         # the fleet's success minus the serial loop's, seed by seed: mean and its standard error
         f"paired_difference_{most}_robots": {
-            "per_seed": paired, "mean": float(np.mean(paired)) if paired else None,
-            "standard_error": float(np.std(paired, ddof=1) / np.sqrt(len(paired))) if len(paired) > 1 else None},
+            "per_seed": paired, "mean": paired_mean,
+            "standard_error": paired_sd / len(paired) ** 0.5 if len(paired) > 1 else None},
         "wall_over_bound": {str(n): wall_s[str(n)] / max(robot_s / n, learner_s[str(n)]) for n in robots},
         "wall_over_one_robot": {str(n): wall_s[str(n)] / wall_s["1"] for n in robots} if "1" in wall_s else None,
         "gradient_steps": {str(n): results[n]["gradient_steps"] for n in robots},
