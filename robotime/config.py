@@ -30,6 +30,7 @@ from robotime.data.demonstrations import NO_TEACHER, bc_dataset
 from robotime.settings import ConfigError, IgnoredSetting, bad, check_choices, setting, setting_fields
 
 STUDENT_PREVIOUS_ACTION = ("none", "gripper", "all")
+ACTOR_INIT = ("random", "teacher")
 CONFIG_FORMAT = 3  # 1: flat, before files carried a "format"; 2: flat; 3: one object per part
 
 __all__ = ["ConfigError", "IgnoredSetting", "RunConfig", "TrainingDiverged", "SETTINGS", "BEFORE_FIELD"]
@@ -148,6 +149,9 @@ class TrainingConfig:
     student_previous_action: str = setting(
         "none", "what of its previous action the student observes: 'none' (against the copycat problem), "
                 "'gripper' (its gripper command), 'all'", STUDENT_PREVIOUS_ACTION)
+    actor_init: str = setting(
+        "random", "the student actor's first weights: 'random', or 'teacher', the teacher's own (a teacher that is "
+                  "a robotime policy of the student's network and observations; robotime.run.warm_start)", ACTOR_INIT)
 
     def __post_init__(self) -> None:
         check_choices(self)
@@ -304,7 +308,7 @@ BEFORE_FIELD: dict[str, Any] = {
     "mpo_init_alpha_gripper": 10.0, "mpo_dual_lr": 1e-2,
     # settings of format 3 that are new mechanisms, off before
     "fused_updates": 1, "critic_layer_norm": False, "ensemble": 1, "ensemble_subset": 2, "teacher_proposals": False,
-    "control_hz": None, "episode_timeout": None, "actor_resources": "", "demonstrations": "",
+    "control_hz": None, "episode_timeout": None, "actor_resources": "", "demonstrations": "", "actor_init": "random",
     # changes no training; the results of older runs are upgraded to the controller "auto" deploys
     "deploy": "auto",
     # changes no training: the loss-logging interval, fixed at 200 before
@@ -443,7 +447,8 @@ class RunConfig:
             reads = [what for needed, what in (
                 (method.uses_teacher, "the teacher's distribution"),
                 (method.prior == "behaviour", "the distribution of the policy that acted the teacher data"),
-                (c.teacher_proposals, "the teacher's proposals")) if needed]
+                (c.teacher_proposals, "the teacher's proposals"), (c.actor_init == "teacher", "the teacher's weights"))
+                if needed]
             if reads:
                 raise ConfigError(f"RunConfig.method={c.method!r}: {c.method} learns from {' and '.join(reads)}, and "
                                   f"teacher 'none' (demonstrations alone) has none to query: give teacher "

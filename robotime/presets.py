@@ -2,11 +2,13 @@
 
 - ``paper``: the paper's training (Lee et al. 2021, appendix): batches of 64, half teacher and
   half student transitions, one gradient step per 5 student steps, 1M gradient steps for the
-  offline-only methods, one critic without LayerNorm and without proposals.
+  offline-only methods, one critic without LayerNorm and without proposals, a randomly initialised actor.
 - ``rlpd``: RLPD's critic (Ball et al. 2023): LayerNorm, an ensemble of 10 whose TD target
   takes the lowest-valued of a random 2, 20 gradient steps per student step, fused 20 to a call.
 - ``ibrl``: IBRL's proposal rule (Hu et al. 2023): the teacher proposes beside the actor, the
   critic chooses (``CriticConfig.teacher_proposals``).
+- ``from-teacher``: the student's actor starts from the teacher's weights
+  (``TrainingConfig.actor_init``, ``robotime.run.warm_start``).
 
 ``robotime train --preset NAME`` starts from a preset and the flags given override it. A
 study's row ``METHOD+PRESET[+PRESET...]`` (``r-crr+paper``) is that method with those presets
@@ -21,10 +23,12 @@ from robotime.config import ConfigError
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"batch_size": 64, "offline_batch_fraction": 0.5, "updates_per_step": 0.2, "fused_updates": 1,
-              "offline_updates": 1_000_000, "critic_layer_norm": False, "ensemble": 1, "teacher_proposals": False},
+              "offline_updates": 1_000_000, "critic_layer_norm": False, "ensemble": 1, "teacher_proposals": False,
+              "actor_init": "random"},
     "rlpd": {"critic_layer_norm": True, "ensemble": 10, "ensemble_subset": 2, "updates_per_step": 20.0,
              "fused_updates": 20},
     "ibrl": {"teacher_proposals": True},
+    "from-teacher": {"actor_init": "teacher"},
 }
 
 

@@ -140,6 +140,8 @@ class Learner:
     - ``distribution(state.actor_params, obs) -> params`` (jit): the policy's action distribution.
     - ``q_values(state.critic_params, obs, actions (B, K, action_dims)) -> (B, K)`` (jit): the
       critic's expected Q of K actions per state (the members' mean with an ensemble).
+    - ``with_actor(state, actor_params) -> LearnerState``: the state with other actor weights (a
+      student that starts as its teacher, ``robotime.run.warm_start``).
     - ``state_to_bytes(state)`` / ``state_from_bytes(data)``: checkpoints.
 
     Observations are batched dicts (leading axis B); images uint8.
@@ -200,6 +202,14 @@ class Learner:
             duals=duals,
             dual_opt_state=dual_opt_state,
         )
+
+    def with_actor(self, state: LearnerState, actor_params: Params) -> LearnerState:
+        """``state`` with the actor's weights replaced by ``actor_params`` (a tree of the actor's
+        shapes), its optimiser state new and a target actor, where the method keeps one, a copy."""
+        params = jax.tree.map(jnp.asarray, actor_params)
+        target = jax.tree.map(jnp.copy, params) if state.target_actor_params is not None else None
+        return state._replace(actor_params=params, actor_opt_state=self._actor_opt.init(params),
+                              target_actor_params=target)
 
     # ---------------------------------------------------------------- the critic ensemble
     def _encode(self, critic_params: Params, obs: Mapping[str, Array]) -> Array:

@@ -6,7 +6,8 @@ leaves in ``out``:
     config.json        the RunConfig
     online/            every student episode (an episode store), saved as it completes
     normalizer.json    observation statistics: of the teacher data, fixed; in a run without
-                       teacher data, of all student episodes so far, refitted after each
+                       teacher data, of all student episodes so far, refitted after each; with
+                       actor_init 'teacher', the teacher's own (``run.warm_start``)
     action_bounds.json the environment's bounds of its continuous action dimensions, which
                        the run rescales to [-1, 1] and a policy loaded from it acts in
     checkpoint.msgpack learner state at the last checkpoint, with progress.json
@@ -87,6 +88,7 @@ from robotime.run.results import CONTROLLERS, controller_fields, deployed_contro
 from robotime.run.seeds import online_key, online_seed
 from robotime.run.sources import own_teacher, recorded, source_env, source_teacher, teacher_version_of
 from robotime.run.student import ProposalController, build_learner, student_actor, student_keys, student_view
+from robotime.run.warm_start import teacher_start
 from robotime.spaces import action_layout, batch_obs
 from robotime.teachers.base import Teacher, check_teacher
 from robotime.teachers.registry import policy_loader, teacher_key
@@ -273,6 +275,9 @@ class Run:
         path = self.out / "normalizer.json"
         if path.exists() and not refit:
             self.normalizer = ObsNormalizer.load(path)
+        elif self.config.actor_init == "teacher":  # the statistics the teacher's weights were trained with
+            self.normalizer = self.teacher.normalizer
+            self.normalizer.save(path)
         elif episodes:
             self.normalizer = ObsNormalizer.from_episodes(episodes, self.keys)
             self.normalizer.save(path)
@@ -378,6 +383,8 @@ class Run:
         obs0, _ = self.env.reset(seed=c.seed)
         if self.teacher is not None:
             check_teacher(self.teacher, self.env, obs0)
+        if c.actor_init == "teacher":
+            teacher_start(self.teacher, self._learner(), c.student_previous_action)
         limit = episode_limit(self.env)
         spec = dataset_spec(c.run.source(), c.seed, self.env, self._teacher_version())
         return {**spec, "demonstrations": c.demonstrations} if c.demonstrations else spec, limit
@@ -425,7 +432,7 @@ class Run:
             online.add_episode(ep)
         # Without teacher data the first student episodes are a near-random policy's, in which
         # the objects hardly move: statistics follow all student episodes instead of freezing there.
-        running_stats = not offline_eps
+        running_stats = not offline_eps and c.actor_init != "teacher"
         self._fit_normalizer(offline_eps or online_eps, refit=running_stats)
         state, progress = restored
         recorder.event({"kind": "start", "offline_episodes": len(offline_eps), "online_episodes": len(online_eps),
@@ -706,7 +713,11 @@ class Run:
     def _restore(self, learner: Learner) -> tuple[LearnerState, _Progress]:
         path = self.out / CHECKPOINT_FILE
         if not path.exists():
-            return learner.init(jax.random.PRNGKey(self.config.seed)), _Progress()
+            state = learner.init(jax.random.PRNGKey(self.config.seed))
+            if self.config.actor_init == "teacher":
+                weights, _ = teacher_start(self.teacher, learner, self.config.student_previous_action)
+                state = learner.with_actor(state, weights)
+            return state, _Progress()
         try:
             state = learner.state_from_bytes(path.read_bytes())
             progress = _Progress(**json.loads((self.out / PROGRESS).read_text()))

@@ -1,0 +1,51 @@
+"""A student that starts as its teacher (actor_init='teacher', robotime/run/warm_start.py)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from robotime.config import ConfigError, RunConfig
+from robotime.data.episodes import EpisodeStore
+from robotime.run.loop import train
+from robotime.teachers.registry import make_teacher
+from tiny_runs import tiny_run
+
+GENERALIST_NETWORK = dict(hidden=(256, 256))  # the shipped generalist's layer sizes
+
+
+def test_a_student_started_from_the_teacher_acts_its_first_episode_as_the_teacher(tmp_path):
+    # one teacher episode, one student episode acted before any gradient step
+    run = tiny_run(tmp_path / "warm", method="r-crr", task="ministack", triplet="2", teacher="generalist", budget=2,
+                   offline_fraction=0.5, updates_per_step=0.01, actor_init="teacher", **GENERALIST_NETWORK)
+    (episode, _), = EpisodeStore(run / "online").episodes()
+    for part in ("mean", "std", "gripper_logits"):
+        np.testing.assert_allclose(episode["behaviour"][part], episode["teacher"][part], atol=1e-5)
+    teacher = make_teacher("ministack", "generalist", "2")
+    stored = json.loads((run / "normalizer.json").read_text())
+    for key, mean in teacher.normalizer.mean.items():
+        np.testing.assert_allclose(stored["mean"][key], mean)
+        np.testing.assert_allclose(stored["std"][key], teacher.normalizer.std[key])
+
+
+def test_a_student_started_at_random_does_not_act_as_the_teacher(tmp_path):
+    run = tiny_run(tmp_path / "cold", method="r-crr", task="ministack", triplet="2", teacher="generalist", budget=2,
+                   offline_fraction=0.5, updates_per_step=0.01, **GENERALIST_NETWORK)
+    (episode, _), = EpisodeStore(run / "online").episodes()
+    assert not np.allclose(episode["behaviour"]["mean"], episode["teacher"]["mean"], atol=1e-2)
+
+
+@pytest.mark.parametrize("settings, names", [
+    (dict(teacher="mastery", **GENERALIST_NETWORK), "no robotime policy"),  # a scripted teacher has no weights
+    (dict(teacher="generalist", hidden=(32, 32)), "network differs"),
+    (dict(teacher="generalist", student_previous_action="gripper", **GENERALIST_NETWORK), "previous_action"),
+])
+def test_a_teacher_the_student_cannot_start_from_is_refused_before_any_episode(tmp_path, settings, names):
+    config = RunConfig(method="r-crr", task="ministack", triplet="2", budget=2, offline_fraction=0.5,
+                       actor_init="teacher", dataset_cache=str(tmp_path / "datasets"), **settings)
+    with pytest.raises(ConfigError, match=names):
+        train(config, tmp_path / "run", show_progress=False)
+    assert not (tmp_path / "datasets").exists() or not any((tmp_path / "datasets").rglob("*.npz"))
+    assert not (tmp_path / "run" / "online").exists() or not any((tmp_path / "run" / "online").iterdir())
