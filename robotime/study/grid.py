@@ -213,6 +213,11 @@ def summarise(results: Iterable[dict], key: Callable[[dict], Any]) -> dict[Any, 
     return summary
 
 
+def _name_width(methods: Sequence[str]) -> int:
+    """The width of a table's first column: its longest row name, and at least 14."""
+    return max([14] + [len(m) + 1 for m in methods])
+
+
 def _rows(methods: Sequence[str], values: Sequence[Any], widths: Sequence[int],
           cell: Callable[[str, Any], str | None], every_method: bool = False) -> list[str]:
     """One table row per method ("-" where it has no cell), leaving out the methods with
@@ -221,7 +226,7 @@ def _rows(methods: Sequence[str], values: Sequence[Any], widths: Sequence[int],
     for method in methods:
         cells = [cell(method, v) for v in values]
         if every_method or any(c is not None for c in cells):
-            rows.append(f"{method:14s}" + "".join(("-" if c is None else c).rjust(w) for c, w in zip(cells, widths)))
+            rows.append(f"{method:{_name_width(methods)}s}" + "".join(("-" if c is None else c).rjust(w) for c, w in zip(cells, widths)))
     return rows
 
 
@@ -251,7 +256,7 @@ def sweep_table(study: dict, results: list[dict]) -> str:
             return f"{100 * g['gap_mean']:+.1f} {spread}"
         return cell
 
-    rows = [f"{'method':14s}" + "".join(f"{param}={v}".rjust(w) for v, w in zip(values, widths))]
+    rows = [f"{'method':{_name_width(methods)}s}" + "".join(f"{param}={v}".rjust(w) for v, w in zip(values, widths))]
     deployed = "/".join(sorted({r["deployed"] for r in results}))
     rows += _rows(methods, values, widths, rate("success_mean", "success_std", seeds=True), every_method=True)
     rows.append(f"success of the deployed controller ({deployed}), minus the best method's at each value, paired "
