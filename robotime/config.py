@@ -149,9 +149,10 @@ class TrainingConfig:
     student_previous_action: str = setting(
         "none", "what of its previous action the student observes: 'none' (against the copycat problem), "
                 "'gripper' (its gripper command), 'all'", STUDENT_PREVIOUS_ACTION)
-    actor_init: str = setting(
-        "random", "the student actor's first weights: 'random', or 'teacher', the teacher's own (a teacher that is "
-                  "a robotime policy of the student's network and observations; robotime.run.warm_start)", ACTOR_INIT)
+    actor_init: str | None = setting(
+        None, "the student actor's first weights: 'random', or 'teacher', the teacher's own (a robotime policy of "
+              "the student's network and observations); None: the teacher's where the student can start from them, "
+              "else random (robotime.run.warm_start)", ACTOR_INIT, kind=str)
 
     def __post_init__(self) -> None:
         check_choices(self)

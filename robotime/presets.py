@@ -8,7 +8,7 @@
 - ``ibrl``: IBRL's proposal rule (Hu et al. 2023): the teacher proposes beside the actor, the
   critic chooses (``CriticConfig.teacher_proposals``).
 - ``from-teacher``: the student's actor starts from the teacher's weights
-  (``TrainingConfig.actor_init``, ``robotime.run.warm_start``).
+  (``TrainingConfig.actor_init``, ``robotime.run.warm_start``); ``scratch``: from random ones.
 
 ``robotime train --preset NAME`` starts from a preset and the flags given override it. A
 study's row ``METHOD+PRESET[+PRESET...]`` (``r-crr+paper``) is that method with those presets
@@ -29,6 +29,7 @@ PRESETS: dict[str, dict[str, Any]] = {
              "fused_updates": 20},
     "ibrl": {"teacher_proposals": True},
     "from-teacher": {"actor_init": "teacher"},
+    "scratch": {"actor_init": "random"},
 }
 
 

@@ -65,8 +65,9 @@ def bad(part: Any, name: str, why: str) -> ConfigError:
 
 
 def check_choices(part: Any) -> None:
-    """Each setting of ``part`` (not of its nested parts) with choices holds one of them."""
+    """Each setting of ``part`` (not of its nested parts) with choices holds one of them, or None
+    where None is its default (a setting decided where the run is built)."""
     for f in dataclasses.fields(part):
-        choices = f.metadata.get("choices")
-        if choices is not None and getattr(part, f.name) not in choices:
+        choices, value = f.metadata.get("choices"), getattr(part, f.name)
+        if choices is not None and value not in choices and not (value is None and f.default is None):
             raise bad(part, f.name, f"choose one of {choices}")

@@ -247,3 +247,21 @@ def test_a_new_studys_teacher_data_goes_under_it_and_an_older_study_keeps_its_ca
     grown = make_grid({"budget": 10}, ["r-crr"], "beta", [0.5], [1], older)
     assert grown[0].config.dataset_cache == RunConfig().dataset_cache
 
+
+
+def test_a_rows_new_points_start_their_actors_as_its_stored_points_did(tmp_path):
+    base = {"budget": 2, "task": "ministack", "teacher": "generalist", "dataset_cache": str(tmp_path / "d")}
+    point, = make_grid(base, ["r-crr"], "beta", [0.1], [0], tmp_path / "s")
+    assert point.config.actor_init is None  # a new row's points: decided where each run is built
+    stored = RunConfig.from_dict({**point.config.to_dict(), "training": {**point.config.to_dict()["training"],
+                                                                        "actor_init": "random"}})
+    point.out.mkdir(parents=True)
+    (point.out / "config.json").write_text(json.dumps(stored.to_dict()))
+    points = make_grid(base, ["r-crr", "r-crr+from-teacher"], "beta", [0.1], [0, 1], tmp_path / "s")
+    assert [p.config.actor_init for p in points] == ["random", "random", "teacher", "teacher"]
+    other = points[1].out
+    other.mkdir(parents=True)
+    (other / "config.json").write_text(json.dumps({**stored.to_dict(), "training": {
+        **stored.to_dict()["training"], "actor_init": "teacher"}}))
+    with pytest.raises(ConfigError, match="started their actors differently"):
+        make_grid(base, ["r-crr"], "beta", [0.1], [2], tmp_path / "s")

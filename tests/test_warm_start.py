@@ -9,7 +9,7 @@ import pytest
 
 from robotime.config import ConfigError, RunConfig
 from robotime.data.episodes import EpisodeStore
-from robotime.run.loop import train
+from robotime.run.loop import Run, train
 from robotime.teachers.registry import make_teacher
 from tiny_runs import tiny_run
 
@@ -32,9 +32,25 @@ def test_a_student_started_from_the_teacher_acts_its_first_episode_as_the_teache
 
 def test_a_student_started_at_random_does_not_act_as_the_teacher(tmp_path):
     run = tiny_run(tmp_path / "cold", method="r-crr", task="ministack", triplet="2", teacher="generalist", budget=2,
-                   offline_fraction=0.5, updates_per_step=0.01, **GENERALIST_NETWORK)
+                   offline_fraction=0.5, updates_per_step=0.01, actor_init="random", **GENERALIST_NETWORK)
     (episode, _), = EpisodeStore(run / "online").episodes()
     assert not np.allclose(episode["behaviour"]["mean"], episode["teacher"]["mean"], atol=1e-2)
+
+
+@pytest.mark.parametrize("settings, chosen, why", [
+    (dict(teacher="generalist", **GENERALIST_NETWORK), "teacher", "robotime policy of the student's network"),
+    (dict(teacher="mastery", **GENERALIST_NETWORK), "random", "no robotime policy"),
+    (dict(teacher="generalist", hidden=(32, 32)), "random", "network differs"),
+])
+def test_an_unset_actor_init_is_decided_by_the_teacher_recorded_and_kept_on_resume(tmp_path, settings, chosen, why):
+    config = RunConfig(method="r-crr", task="ministack", triplet="2", budget=2, offline_fraction=0.5,
+                       dataset_cache=str(tmp_path / "datasets"), **settings)
+    assert config.actor_init is None
+    run = Run(config, tmp_path / "run", show_progress=False)
+    assert run.config.actor_init == chosen and why in run.actor_init_line
+    assert RunConfig.load(tmp_path / "run" / "config.json").actor_init == chosen
+    again = Run(config, tmp_path / "run", show_progress=False)  # a resume keeps what config.json recorded
+    assert again.config.actor_init == chosen and again.actor_init_line is None
 
 
 @pytest.mark.parametrize("settings, names", [

@@ -88,7 +88,7 @@ from robotime.run.results import CONTROLLERS, controller_fields, deployed_contro
 from robotime.run.seeds import online_key, online_seed
 from robotime.run.sources import own_teacher, recorded, source_env, source_teacher, teacher_version_of
 from robotime.run.student import ProposalController, build_learner, student_actor, student_keys, student_view
-from robotime.run.warm_start import teacher_start
+from robotime.run.warm_start import fit_actor_init, teacher_start
 from robotime.spaces import action_layout, batch_obs
 from robotime.teachers.base import Teacher, check_teacher
 from robotime.teachers.registry import policy_loader, teacher_key
@@ -193,6 +193,8 @@ class Run:
         if config.student_previous_action == "gripper" and not action_layout(self.env).gripper:
             raise ConfigError("student_previous_action='gripper' needs a gripper, and the environment's actions have "
                               "none: use 'all' or 'none'")
+        # The actor's first weights: the teacher's where the student can start from them (run/warm_start.py).
+        self.config, self.actor_init_line = fit_actor_init(config, stored, lambda: self.teacher, self._learner)
         self.deployed = deployed_controller(config.deploy, action_layout(self.env))
         self.normalizer: ObsNormalizer | None = None
         self._check_directory(stored)
@@ -353,6 +355,8 @@ class Run:
         c = self.config
         if self.fitted:
             print(f"{self.out}: {fitted_line(self.fitted)}", flush=True)
+        if self.actor_init_line:
+            print(f"{self.out}: {self.actor_init_line}", flush=True)
         start = time.time()
         spec, limit = self._check_before_collecting()
         recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)
