@@ -65,3 +65,20 @@ def test_a_teacher_the_student_cannot_start_from_is_refused_before_any_episode(t
         train(config, tmp_path / "run", show_progress=False)
     assert not (tmp_path / "datasets").exists() or not any((tmp_path / "datasets").rglob("*.npz"))
     assert not (tmp_path / "run" / "online").exists() or not any((tmp_path / "run" / "online").iterdir())
+
+
+def test_with_actor_replaces_the_actor_its_target_and_its_optimiser_and_nothing_else():
+    import jax
+
+    from robotime.agents import Learner
+    from test_learner import CONFIG, SPEC, STATE_KEYS, make_batch
+
+    learner = Learner("r-crr-target", SPEC, CONFIG, obs_keys=STATE_KEYS)
+    trained, _ = learner.update(learner.init(jax.random.PRNGKey(0)), make_batch(), jax.random.PRNGKey(2))
+    assert any(np.any(np.asarray(x)) for x in jax.tree.leaves(trained.actor_opt_state))
+    other = learner.init(jax.random.PRNGKey(1)).actor_params
+    state = learner.with_actor(trained, other)
+    for got, want in ((state.actor_params, other), (state.target_actor_params, other),
+                      (state.critic_params, trained.critic_params)):
+        jax.tree.map(np.testing.assert_array_equal, got, want)
+    assert not any(np.any(np.asarray(x)) for x in jax.tree.leaves(state.actor_opt_state))  # Adam starts anew
