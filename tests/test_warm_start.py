@@ -41,6 +41,7 @@ def test_a_student_started_at_random_does_not_act_as_the_teacher(tmp_path):
     (dict(teacher="generalist", **GENERALIST_NETWORK), "teacher", "robotime policy of the student's network"),
     (dict(teacher="mastery", **GENERALIST_NETWORK), "random", "no robotime policy"),
     (dict(teacher="generalist", hidden=(32, 32)), "random", "network differs"),
+    (dict(teacher="generalist", init_std=0.3, **GENERALIST_NETWORK), "random", "init_std"),  # same shapes
 ])
 def test_an_unset_actor_init_is_decided_by_the_teacher_recorded_and_kept_on_resume(tmp_path, settings, chosen, why):
     config = RunConfig(method="r-crr", task="ministack", triplet="2", budget=2, offline_fraction=0.5,

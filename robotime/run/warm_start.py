@@ -27,7 +27,9 @@ from robotime.data.demonstrations import NO_TEACHER, bc_dataset
 from robotime.data.normalization import ObsNormalizer
 from robotime.teachers.base import Teacher
 
-POLICY_PARTS = ("params", "spec", "normalizer", "previous_action")  # what a robotime policy carries
+POLICY_PARTS = ("params", "spec", "network", "normalizer", "previous_action")  # what a robotime policy carries
+# The network settings that shape the actor's function: equal weights act alike only where these are equal.
+ACTOR_SETTINGS = ("hidden", "camera_channels", "camera_features", "min_std", "init_std", "action")
 
 
 def _mismatch(teacher: Teacher | None, learner: Learner, previous_action: str) -> str | None:
@@ -40,6 +42,10 @@ def _mismatch(teacher: Teacher | None, learner: Learner, previous_action: str) -
     if teacher.previous_action != previous_action:
         return (f"the teacher saw previous_action={teacher.previous_action!r}, the student sees {previous_action!r} "
                 "(student_previous_action)")
+    differ = [name for name in ACTOR_SETTINGS if getattr(teacher.network, name) != getattr(learner.config.network, name)]
+    if differ:
+        return "the teacher's network differs from the student's in " + ", ".join(
+            f"{name} ({getattr(teacher.network, name)} against {getattr(learner.config.network, name)})" for name in differ)
     shapes = jax.tree.map(np.shape, jax.eval_shape(learner.actor.init, jax.random.PRNGKey(0), dummy_obs(learner.spec)))
     try:
         theirs = jax.tree.map(np.shape, teacher.params)
