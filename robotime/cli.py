@@ -283,7 +283,8 @@ def _run_config(args: argparse.Namespace):
     from robotime.config import RunConfig
     from robotime.presets import preset_settings
 
-    return RunConfig(**{**preset_settings(args.preset or []), **_given_config_fields(args)})
+    given = _given_config_fields(args)
+    return RunConfig(**{**preset_settings(args.preset or [], given.get("method", RunConfig().method)), **given})
 
 
 def _train(args: argparse.Namespace) -> int:

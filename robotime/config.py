@@ -261,6 +261,14 @@ _METHOD_PARTS: dict[tuple[str, ...], tuple[str, Any]] = {
     ("learner", "critic"): ("the methods with a critic", lambda m: m.needs_critic),
     ("learner", "mpo"): ("MPO and R-MPO", lambda m: m.kl_constrained),
 }
+
+def unused_part_settings(method: Method) -> frozenset[str]:
+    """The settings of the parts ``method`` has no use for (a critic's for a method without one,
+    MPO's for the others): a run of it must leave them unset."""
+    return frozenset(name for name, path in SETTINGS.items() for part, (_, uses) in _METHOD_PARTS.items()
+                     if path[:len(part)] == part and not uses(method))
+
+
 _ONLINE = ("the methods with student episodes ({which})", lambda c, m: not m.offline_only)
 # The settings of the other parts that only some methods use: what uses them, and whether a
 # run's method (of the run's config) does. A run warns of each such setting given a value of

@@ -166,7 +166,7 @@ def test_a_row_with_presets_is_its_method_with_their_settings_over_the_shared_on
                        "budget", [10], [0], tmp_path)
     plain, paper, both = (p.config for p in points)
     assert {p.config.method for p in points} == {"r-crr"}
-    assert (plain.batch_size, plain.updates_per_step, plain.teacher_proposals) == (256, 1.0, False)
+    assert (plain.batch_size, plain.updates_per_step, plain.teacher_proposals) == (256, 1.0, None)  # decided at build
     assert (paper.batch_size, paper.updates_per_step, paper.teacher_proposals) == (64, 0.2, False)
     assert (both.batch_size, both.teacher_proposals) == (64, True)
     assert [p.out.relative_to(tmp_path).parts[0] for p in points] == ["r-crr", "r-crr+paper", "r-crr+paper+ibrl"]
@@ -249,19 +249,26 @@ def test_a_new_studys_teacher_data_goes_under_it_and_an_older_study_keeps_its_ca
 
 
 
-def test_a_rows_new_points_start_their_actors_as_its_stored_points_did(tmp_path):
+def test_a_rows_new_points_are_built_as_its_stored_points_were(tmp_path):
     base = {"budget": 2, "task": "ministack", "teacher": "generalist", "dataset_cache": str(tmp_path / "d")}
     point, = make_grid(base, ["r-crr"], "beta", [0.1], [0], tmp_path / "s")
-    assert point.config.actor_init is None  # a new row's points: decided where each run is built
-    stored = RunConfig.from_dict({**point.config.to_dict(), "training": {**point.config.to_dict()["training"],
-                                                                        "actor_init": "random"}})
+    # a new row's points: decided where each run is built
+    assert (point.config.actor_init, point.config.teacher_proposals) == (None, None)
+    training, critic = point.config.to_dict()["training"], point.config.to_dict()["learner"]["critic"]
+    stored = RunConfig.from_dict({**point.config.to_dict(), "training": {**training, "actor_init": "random"},
+                                  "learner": {**point.config.to_dict()["learner"],
+                                              "critic": {**critic, "teacher_proposals": False}}})
     point.out.mkdir(parents=True)
     (point.out / "config.json").write_text(json.dumps(stored.to_dict()))
-    points = make_grid(base, ["r-crr", "r-crr+from-teacher"], "beta", [0.1], [0, 1], tmp_path / "s")
-    assert [p.config.actor_init for p in points] == ["random", "random", "teacher", "teacher"]
-    other = points[1].out
-    other.mkdir(parents=True)
-    (other / "config.json").write_text(json.dumps({**stored.to_dict(), "training": {
-        **stored.to_dict()["training"], "actor_init": "teacher"}}))
-    with pytest.raises(ConfigError, match="started their actors differently"):
-        make_grid(base, ["r-crr"], "beta", [0.1], [2], tmp_path / "s")
+    points = make_grid(base, ["r-crr", "r-crr+from-teacher+ibrl"], "beta", [0.1], [0, 1], tmp_path / "s")
+    assert [(p.config.actor_init, p.config.teacher_proposals) for p in points] == [
+        ("random", False), ("random", False), ("teacher", True), ("teacher", True)]
+    for name, value in (("actor_init", "teacher"), ("teacher_proposals", True)):
+        other = points[1].out
+        other.mkdir(parents=True, exist_ok=True)
+        changed = stored.to_dict()
+        part = changed["training"] if name == "actor_init" else changed["learner"]["critic"]
+        part[name] = value
+        (other / "config.json").write_text(json.dumps(changed))
+        with pytest.raises(ConfigError, match=f"differ in {name}"):
+            make_grid(base, ["r-crr"], "beta", [0.1], [2], tmp_path / "s")

@@ -67,10 +67,12 @@ class CriticConfig:
     ensemble: int = setting(1, "critics in the ensemble; the TD target comes from the lowest-valued of a random "
                                "subset (ensemble_subset), the actor's weights from their mean (RLPD)")
     ensemble_subset: int = setting(2, "members of the ensemble each TD target chooses among")
-    teacher_proposals: bool = setting(
-        False, "IBRL's rule: the teacher proposes an action beside the actor's and the critic takes the "
-               "higher-valued one, in the TD target and when the student acts online; the student with the "
-               "teacher's proposals is evaluated beside the deployed controller (result: final_proposals_success)")
+    teacher_proposals: bool | None = setting(
+        None, "IBRL's rule: the teacher proposes an action beside the actor's and the critic takes the "
+              "higher-valued one, in the TD target and when the student acts online; the student with the "
+              "teacher's proposals is evaluated beside the deployed controller (result: final_proposals_success); "
+              "None: on for the methods with a critic and the teacher in their prior (R-CRR, R-MPO), off for the "
+              "baselines (robotime.run.proposals)", kind=bool)
 
     def __post_init__(self) -> None:
         check_choices(self)

@@ -83,6 +83,7 @@ from robotime.run.fleet import Fleet, collect_on_fleet
 from robotime.run.names import check_names
 from robotime.run.pace import Paced
 from robotime.run.parallel import ActorPool, Order, PublishedPolicy
+from robotime.run.proposals import fit_teacher_proposals
 from robotime.run.recorder import Recorder
 from robotime.run.results import CONTROLLERS, controller_fields, deployed_controller
 from robotime.run.seeds import online_key, online_seed
@@ -195,6 +196,8 @@ class Run:
                               "none: use 'all' or 'none'")
         # The actor's first weights: the teacher's where the student can start from them (run/warm_start.py).
         self.config, self.actor_init_line = fit_actor_init(config, stored, lambda: self.teacher, self._learner)
+        # The teacher's proposals beside the actor's, for the methods that learn with it (run/proposals.py).
+        self.config, self.proposals_line = fit_teacher_proposals(self.config, stored)
         self.deployed = deployed_controller(config.deploy, action_layout(self.env))
         self.normalizer: ObsNormalizer | None = None
         self._check_directory(stored)
@@ -355,8 +358,9 @@ class Run:
         c = self.config
         if self.fitted:
             print(f"{self.out}: {fitted_line(self.fitted)}", flush=True)
-        if self.actor_init_line:
-            print(f"{self.out}: {self.actor_init_line}", flush=True)
+        for line in (self.actor_init_line, self.proposals_line):
+            if line:
+                print(f"{self.out}: {line}", flush=True)
         start = time.time()
         spec, limit = self._check_before_collecting()
         recorder = Recorder((self.out / "metrics.jsonl").open("a"), SummaryWriter(str(self.out / "tb")), start)

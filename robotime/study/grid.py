@@ -53,16 +53,26 @@ def _point_dir(out: Path, method: str, param: str, value: Any, seed: int) -> Pat
     return out / method / f"{param}={value}" / f"s{seed}"
 
 
-def _row_began(out: Path, row: str) -> dict[str, Any]:
-    """The settings that a run decides where it is built (``actor_init``, the actor's first
-    weights: robotime/run/warm_start.py) as the row's stored points recorded them, so that a row
-    that grows stays one thing whatever those decisions would be now; empty for a new row."""
-    recorded = {RunConfig.load(path).actor_init for path in sorted((out / row).glob("*=*/s*/config.json"))}
-    if len(recorded) > 1:
-        raise ConfigError(f"the points of row {row!r} in {out} started their actors differently ({sorted(recorded)}): "
-                          "move the points of one kind to a row of their own (a preset, say 'scratch' or "
-                          "'from-teacher')")
-    return {"actor_init": recorded.pop()} if recorded else {}
+# The settings a run decides where it is built, from its teacher and method: the actor's first
+# weights (robotime/run/warm_start.py) and the teacher's proposals (robotime/run/proposals.py).
+DECIDED_AT_BUILD = ("actor_init", "teacher_proposals")
+
+
+def _row_began(out: Path, row: str, param: str) -> dict[str, Any]:
+    """The settings of ``DECIDED_AT_BUILD`` but the swept ``param`` as the row's stored points
+    recorded them, so that a row that grows stays one thing whatever those decisions would be
+    now; empty for a new row."""
+    stored = [RunConfig.load(path) for path in sorted((out / row).glob("*=*/s*/config.json"))]
+    began = {}
+    for name in (n for n in DECIDED_AT_BUILD if n != param):
+        recorded = {getattr(config, name) for config in stored}
+        if len(recorded) > 1:
+            raise ConfigError(f"the points of row {row!r} in {out} differ in {name} ({sorted(recorded, key=str)}): "
+                              "move the points of one kind to a row of their own (a preset, say 'scratch', "
+                              "'from-teacher', 'ibrl' or 'no-proposals')")
+        if recorded:
+            began[name] = recorded.pop()
+    return began
 
 
 def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: Sequence[Any],
@@ -75,7 +85,7 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
     ``study.json`` describing the study: a grid run
     into a directory that already holds a study with the same swept setting and base
     adds its methods, values and seeds to it (more seeds for some points, say), and a row's new
-    points start their actors as its stored ones did (``_row_began``)."""
+    points are built as its stored ones were (``_row_began``)."""
     if param not in SWEEPABLE:
         raise ConfigError(f"a study sweeps one of {SWEEPABLE}; got {param!r}")
     if param in base or "method" in base or "seed" in base:
@@ -98,7 +108,7 @@ def make_grid(base: dict[str, Any], methods: Sequence[str], param: str, values: 
             "offline_fraction": OFFLINE_FRACTION_OF_DATA[get_method(method).data]}
         return {**base, **fraction, **preset, "method": method}
 
-    began = {row: _row_began(out, row) for row in methods}
+    began = {row: _row_began(out, row, param) for row in methods}
     points = [GridPoint(RunConfig(**{**began[row], **settings(row)}, seed=s, **{param: v}),
                         _point_dir(out, row, param, v, s), row)
               for row in methods for v in values for s in seeds]
