@@ -69,7 +69,7 @@ def test_the_policy_of_such_a_run_acts_in_the_envs_units_without_the_env(pendulu
     assert exported.source["env"] == "InvertedPendulum-v5"
     np.testing.assert_array_equal(load_policy(pendulum_run).act(obs), load_policy(pendulum_run, env=env).act(obs))
     np.testing.assert_allclose(exported.act(obs), load_policy(pendulum_run).act(obs, units="normalised") * 3,
-                               rtol=1e-6)  # the env's bounds are [-3, 3]
+                               rtol=1e-6, atol=1e-6)  # the env's bounds are [-3, 3]; float32 near 0
 
 
 def test_evaluate_audit_and_export_minari_rebuild_the_env_from_its_entry(pendulum_run, tmp_path):
