@@ -262,6 +262,7 @@ _METHOD_PARTS: dict[tuple[str, ...], tuple[str, Any]] = {
     ("learner", "mpo"): ("MPO and R-MPO", lambda m: m.kl_constrained),
 }
 
+
 def unused_part_settings(method: Method) -> frozenset[str]:
     """The settings of the parts ``method`` has no use for (a critic's for a method without one,
     MPO's for the others): a run of it must leave them unset."""

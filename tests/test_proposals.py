@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 
 from robotime.config import RunConfig
+from robotime.presets import preset_settings
 from robotime.run.loop import Run
+from robotime.run.proposals import fit_teacher_proposals
 
 
 @pytest.mark.parametrize("settings, chosen, why", [
@@ -40,9 +42,14 @@ def test_given_proposals_are_kept(tmp_path, given):
     assert run.config.teacher_proposals is given and run.proposals_line is None
 
 
-def test_demonstrations_alone_make_no_proposals(tmp_path):
-    from robotime.run.proposals import fit_teacher_proposals
+def test_demonstrations_alone_make_no_proposals():
     config = RunConfig(task="ministack", teacher="none", demonstrations="some-dataset", method="crr", budget=2,
                        offline_fraction=1.0)
     fitted, line = fit_teacher_proposals(config, None)
     assert fitted.teacher_proposals is False and "demonstrations alone" in line
+
+
+def test_a_preset_leaves_out_the_critic_settings_of_a_method_without_a_critic():
+    assert preset_settings(["paper"], "r-crr")["teacher_proposals"] is False
+    for_bc = preset_settings(["paper"], "bc")
+    assert "teacher_proposals" not in for_bc and "ensemble" not in for_bc and for_bc["batch_size"] == 64

@@ -272,3 +272,12 @@ def test_a_rows_new_points_are_built_as_its_stored_points_were(tmp_path):
         (other / "config.json").write_text(json.dumps(changed))
         with pytest.raises(ConfigError, match=f"differ in {name}"):
             make_grid(base, ["r-crr"], "beta", [0.1], [2], tmp_path / "s")
+
+
+def test_a_study_that_sweeps_a_setting_decided_at_build_grows_with_both_values(tmp_path):
+    base = {"budget": 2, "task": "ministack", "teacher": "generalist", "dataset_cache": str(tmp_path / "d")}
+    for point in make_grid(base, ["r-crr"], "teacher_proposals", [True, False], [0], tmp_path / "s"):
+        point.out.mkdir(parents=True)
+        (point.out / "config.json").write_text(json.dumps(point.config.to_dict()))
+    grown = make_grid(base, ["r-crr"], "teacher_proposals", [True, False], [1], tmp_path / "s")
+    assert [p.config.teacher_proposals for p in grown] == [True, False]
