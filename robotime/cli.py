@@ -280,11 +280,12 @@ def _given_config_fields(args: argparse.Namespace) -> dict:
 
 
 def _run_config(args: argparse.Namespace):
-    from robotime.config import RunConfig
+    from robotime.config import SETTING_FIELDS, RunConfig
     from robotime.presets import preset_settings
 
     given = _given_config_fields(args)
-    return RunConfig(**{**preset_settings(args.preset or [], given.get("method", RunConfig().method)), **given})
+    method = given.get("method", SETTING_FIELDS["method"].default)
+    return RunConfig(**{**preset_settings(args.preset or [], method), **given})
 
 
 def _train(args: argparse.Namespace) -> int:

@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 
-from robotime.agents.methods import get_method
+from robotime.agents.methods import Method, get_method
 from robotime.config import RunConfig
 from robotime.data.demonstrations import NO_TEACHER
 
 
-def _choice(config: RunConfig) -> tuple[bool, str]:
-    """The proposals' setting for ``config``'s method and teacher, and why in words."""
-    method = get_method(config.method)  # the method's own prior, whatever beta a run gives it
+def _choice(config: RunConfig, method: Method) -> tuple[bool, str]:
+    """The proposals' setting for ``config``'s ``method`` and teacher, and why in words."""
     if config.teacher == NO_TEACHER:
         return False, "teacher 'none' (demonstrations alone) has no proposals to make"
     if not method.mixes_teacher:
@@ -35,10 +34,11 @@ def fit_teacher_proposals(config: RunConfig, stored: RunConfig | None) -> tuple[
     """``config`` with ``teacher_proposals`` decided where it leaves it None (module docstring),
     and the line saying what was decided and why (None where nothing was). A method without a
     critic has no proposals to choose between and leaves the setting unset."""
-    if config.teacher_proposals is not None or not config.method_row().needs_critic:
+    method = get_method(config.method)  # the method's own prior, whatever beta a run gives it
+    if config.teacher_proposals is not None or not method.needs_critic:
         return config, None
     if stored is not None:
         return dataclasses.replace(config, teacher_proposals=stored.teacher_proposals), None
-    choice, why = _choice(config)
+    choice, why = _choice(config, method)
     return dataclasses.replace(config, teacher_proposals=choice), (
         f"teacher_proposals={choice}: {why} (robotime/run/proposals.py); --teacher-proposals chooses otherwise")
